@@ -1,0 +1,83 @@
+"""A homogeneous Flory–Rehner block under a prescribed affine boundary displacement.
+
+The unit square (dry) is meshed, its interior nodes displaced by a smooth distortion so the
+mesh is irregular, and the boundary held at ``x = F_b X`` with
+
+    F_b = λ diag(1 + ε, 1 − ε),   λ = sqrt(J0/φ).
+
+The exact solution is the affine map, so the FE stress must reproduce the monolith formulas
+(:mod:`hydrogel_dolfinx.monolith`) to solver precision — a check of the whole pipeline
+(energy, residual, Jacobian, SNES, measurement) that does not use those formulas.
+"""
+
+from __future__ import annotations
+
+import dolfinx_solver  # noqa: F401
+import numpy as np
+import ufl
+from dolfinx import fem, mesh
+from mpi4py import MPI
+
+from .material import deformation_gradient, flory_rehner_energy
+from .measure import Measurement, StateProbe
+from .monolith import free_swelling_ratio, j_from_phi, validate_material
+from .solver import Equilibrium, SolveResult
+
+__all__ = ["distorted_unit_square", "solve_block"]
+
+
+def distorted_unit_square(comm: MPI.Comm, n: int, amplitude: float = 0.2) -> mesh.Mesh:
+    """Unit square of n × n × 2 triangles, interior nodes moved by a smooth field.
+
+    The distortion ``δ = a/n · sin(πx) sin(πy) (sin 3πy, cos 2πx)`` vanishes on the boundary
+    and is a function of position only, so the mesh is the same on any number of ranks.
+    """
+    if n < 2:
+        raise ValueError(f"n must be >= 2, got {n}")
+    msh = mesh.create_unit_square(comm, n, n, diagonal=mesh.DiagonalType.crossed)
+    x = msh.geometry.x
+    bump = amplitude / n * np.sin(np.pi * x[:, 0]) * np.sin(np.pi * x[:, 1])
+    dx = bump * np.sin(3 * np.pi * x[:, 1])
+    dy = bump * np.cos(2 * np.pi * x[:, 0])
+    x[:, 0] += dx
+    x[:, 1] += dy
+    return msh
+
+
+def solve_block(
+    n_omega: float,
+    phi: float,
+    *,
+    chi: float = 0.0,
+    shear: float = 0.0,
+    n: int = 6,
+    degree: int = 1,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    atol: float = 1e-11,
+) -> tuple[Measurement, SolveResult]:
+    """Equilibrium of the block at volume fraction φ and axial shear ε; returns its stress."""
+    validate_material(n_omega, chi, 2)
+    J = float(j_from_phi(phi, n_omega, chi))  # validates φ ∈ (0, J0)
+    lam = np.sqrt(J)
+    Fb = lam * np.diag([1.0 + shear, 1.0 - shear])
+    msh = distorted_unit_square(comm, n)
+    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
+    u = fem.Function(V, name="u")
+
+    def affine(x):
+        return (Fb - np.eye(2)) @ x[:2]
+
+    msh.topology.create_connectivity(1, 2)
+    facets = mesh.exterior_facet_indices(msh.topology)
+    g = fem.Function(V)
+    g.interpolate(affine)
+    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
+    # start with the interior off the exact solution, by less than the distance to J = 1
+    u.interpolate(
+        lambda x: (lam - 1.0) * (x[:2] + 0.25 * np.sin(np.pi * x[0]) * np.sin(np.pi * x[1]))
+    )
+    bc.set(u.x.array)
+    energy = flory_rehner_energy(deformation_gradient(u), n_omega, chi) * ufl.dx
+    result = Equilibrium(u, energy, bcs=[bc], atol=atol).solve().raise_if_failed()
+    j0 = free_swelling_ratio(n_omega, chi)
+    return StateProbe(u, n_omega, chi, j0).measure(), result

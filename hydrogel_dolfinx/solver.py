@@ -1,0 +1,418 @@
+"""Energy minimisation with PETSc SNES: UFL elastic energy plus extra "items" (e.g. contact).
+
+The total energy is ``E(u) = ∫ W dX + Σ_items E_item(u)``. SNES Newton solves ∇E = 0 with the
+Jacobian ``H = ∇²E`` and three safeguards that make it robust on packings:
+
+* **Proximal (Levenberg–Marquardt) shift.** The linear system is ``(H + λ M) δ = −∇E`` with
+  ``M`` the lumped (dry) mass matrix and ``λ = c ‖∇E‖``. Free particles, rattlers and the
+  global translation are zero modes of ``H``; the shift bounds their step by ``1/(c·area)``
+  and vanishes at convergence, so the converged state is an exact stationary point and the
+  local rate stays quadratic. If the factorisation ``LDLᵀ`` (MUMPS) shows negative pivots,
+  the shift grows until the matrix is positive definite, so every step is a descent step.
+* **Fraction to the boundary.** Before the line search, the step is shortened so that
+  ``J = det F`` stays above 1 everywhere (exact for P1 in 2D: ``J`` is quadratic along the
+  step); items can shorten it further (contact: no pair distance is more than halved).
+* **Energy line search, then residual polish.** Phase 1 backtracks on the energy (a domain
+  error, J ≤ 1, is an infinite energy). Near the minimum the energy decrease drops below
+  round-off, so phase 2 finishes with Newton steps under a residual-norm line search.
+
+A solve is accepted only if SNES's converged reason is positive at the absolute residual
+tolerance ``atol`` (ℓ² norm of the nodal force vector, in NkT × dry length).
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from typing import Protocol
+
+import dolfinx_solver  # noqa: F401  (loads the PETSc/MPI of the wheel before petsc4py)
+import numpy as np
+import ufl
+from dolfinx import fem
+from dolfinx.fem import petsc as fem_petsc
+from mpi4py import MPI
+from petsc4py import PETSc
+
+__all__ = ["EnergyItem", "Equilibrium", "SolveResult", "DomainError", "jacobian_points"]
+
+
+class DomainError(RuntimeError):
+    """A state outside the domain of the Flory–Rehner energy (J ≤ 1 or an inverted element)."""
+
+
+class EnergyItem(Protocol):
+    """A term of the total energy that is not a UFL form (e.g. node-pair contact)."""
+
+    def update(self, u: fem.Function) -> None:
+        """Called whenever ``u`` holds a new state (ghosts updated)."""
+
+    def energy(self) -> float:
+        """Global energy at the last ``update`` (same value on every rank)."""
+
+    def add_residual(self, b: PETSc.Vec) -> None:
+        """Add the gradient to the owned entries of ``b`` (global indices)."""
+
+    def add_jacobian(self, A: PETSc.Mat) -> None:
+        """Add the Hessian to owned rows of the assembled matrix ``A`` (ADD_VALUES)."""
+
+    def insert_sparsity(self, pattern) -> None:
+        """Insert the couplings the Hessian needs into an unfinished sparsity pattern."""
+
+    def max_step(self, u: fem.Function, du: fem.Function) -> float:
+        """Largest fraction α ∈ (0, 1] of the step ``u + α du`` the item accepts."""
+
+
+@dataclass
+class SolveResult:
+    converged: bool
+    reason: int
+    iterations: int
+    residual_norm: float
+    energy: float
+    min_J: float
+    wall_s: float
+    inertia: tuple[int, int, int] | None = None
+    shifts: list[float] = field(default_factory=list)
+    phase_iterations: tuple[int, int] = (0, 0)
+
+    def raise_if_failed(self) -> SolveResult:
+        if not self.converged:
+            raise RuntimeError(
+                f"equilibrium not reached: SNES reason {self.reason} after {self.iterations} "
+                f"iterations, residual {self.residual_norm:.3e}"
+            )
+        return self
+
+
+def jacobian_points(degree: int) -> np.ndarray:
+    """Reference points where J is monitored: the midpoint for P1 (J is constant), the P2
+    nodes and midpoint for P2."""
+    if degree == 1:
+        return np.array([[1.0 / 3.0, 1.0 / 3.0]])
+    return np.array(
+        [[0, 0], [1, 0], [0, 1], [0.5, 0], [0.5, 0.5], [0, 0.5], [1 / 3, 1 / 3]], dtype=float
+    )
+
+
+def _fraction_to_boundary(F0: np.ndarray, G: np.ndarray, tau: float) -> float:
+    """Largest α ≤ 1 with det(F0 + α' G) > 1 for all α' ≤ α/τ (2D, vectorised over points).
+
+    det(F0 + αG) − 1 = c0 + c1 α + c2 α² with c0 = det F0 − 1 > 0.
+    """
+    c0 = F0[:, 0, 0] * F0[:, 1, 1] - F0[:, 0, 1] * F0[:, 1, 0] - 1.0
+    c1 = F0[:, 0, 0] * G[:, 1, 1] + F0[:, 1, 1] * G[:, 0, 0] - F0[:, 0, 1] * G[:, 1, 0]
+    c1 = c1 - F0[:, 1, 0] * G[:, 0, 1]
+    c2 = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
+    with np.errstate(divide="ignore", invalid="ignore"):
+        disc = c1 * c1 - 4.0 * c2 * c0
+        sq = np.sqrt(np.where(disc >= 0, disc, np.nan))
+        r1 = np.where(np.abs(c2) > 1e-300, (-c1 - sq) / (2 * c2), -c0 / c1)
+        r2 = np.where(np.abs(c2) > 1e-300, (-c1 + sq) / (2 * c2), np.inf)
+    roots = np.concatenate([r1, r2])
+    roots = roots[np.isfinite(roots) & (roots > 0)]
+    alpha_max = roots.min() if roots.size else np.inf
+    return float(min(1.0, tau * alpha_max))
+
+
+class Equilibrium:
+    """Minimise ``∫ energy_density dX + Σ items`` over ``u`` with PETSc SNES.
+
+    Args:
+        u: displacement from the dry reference (initial guess; holds the result).
+        energy_density: UFL integrand (energy per dry volume); the form is ``energy·dx``
+            unless ``energy_form`` (a UFL form) is given instead.
+        bcs: Dirichlet conditions (u satisfies them on entry).
+        items: non-UFL energy terms.
+        atol: absolute tolerance on ‖∇E‖₂.
+        polish_atol: residual at which the energy line search hands over to phase 2.
+        shift_factor: c in λ = c ‖∇E‖ (0 disables the proximal shift).
+        max_it: Newton iterations per phase.
+        prefix: PETSc options prefix (unique per instance).
+    """
+
+    _count = 0
+
+    def __init__(
+        self,
+        u: fem.Function,
+        energy_form: ufl.Form,
+        *,
+        bcs: Sequence[fem.DirichletBC] = (),
+        items: Sequence[EnergyItem] = (),
+        atol: float = 1e-9,
+        polish_atol: float = 1e-6,
+        shift_factor: float = 1.0,
+        max_it: int = 100,
+        tau: float = 0.9,
+        prefix: str | None = None,
+        monitor=None,
+    ):
+        if atol <= 0:
+            raise ValueError(f"atol must be > 0, got {atol}")
+        self.u = u
+        self.bcs = list(bcs)
+        self.items = list(items)
+        self.atol = atol
+        self.polish_atol = max(polish_atol, atol)
+        self.shift_factor = shift_factor
+        self.max_it = max_it
+        self.tau = tau
+        self.monitor = monitor
+        Equilibrium._count += 1
+        self.prefix = prefix or f"hydrogel_eq{Equilibrium._count}_"
+
+        V = u.function_space
+        mesh = V.mesh
+        self.comm = mesh.comm
+        self.gdim = mesh.geometry.dim
+        v = ufl.TestFunction(V)
+        du = ufl.TrialFunction(V)
+        residual = ufl.derivative(energy_form, u, v)
+        self._E = fem.form(energy_form)
+        self._F = fem.form(residual)
+        self._J = fem.form(ufl.derivative(residual, u, du))
+
+        # J = det F monitored at points of every local cell (owned + ghost cells are harmless)
+        tdim = mesh.topology.dim
+        self._cells = np.arange(mesh.topology.index_map(tdim).size_local, dtype=np.int32)
+        degree = V.ufl_element().embedded_superdegree
+        points = jacobian_points(degree)
+        self._step = fem.Function(V)
+        self._gradu = fem.Expression(ufl.grad(u), points)
+        self._gradw = fem.Expression(ufl.grad(self._step), points)
+        self._mesh = mesh
+
+        # lumped dry mass: the metric of the proximal shift, zero on Dirichlet dofs
+        ones = ufl.as_vector([1.0] * self.gdim)
+        self._mass = fem_petsc.assemble_vector(fem.form(ufl.inner(ones, v) * ufl.dx))
+        self._mass.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+        fem_petsc.set_bc(self._mass, self.bcs, alpha=0.0)
+        self._shift_vec = self._mass.duplicate()
+
+        self._b = fem_petsc.create_vector(V)
+        self._x = u.x.petsc_vec.copy()
+        self._A = None
+        self.shifts: list[float] = []
+        self.last_inertia: tuple[int, int, int] | None = None
+
+    # -- state and evaluation ---------------------------------------------------------------
+    def _set_state(self, x: PETSc.Vec) -> None:
+        x.copy(self.u.x.petsc_vec)
+        self.u.x.scatter_forward()
+        self.refresh()
+
+    def refresh(self) -> None:
+        """Tell the items that ``u`` changed (call after editing ``u`` by hand)."""
+        for item in self.items:
+            item.update(self.u)
+
+    def min_J(self) -> float:
+        """Smallest J = det F over the monitored points of all cells (global)."""
+        F = self._gradu.eval(self._mesh, self._cells) + np.eye(self.gdim)
+        local = np.linalg.det(F).min() if F.size else np.inf
+        return float(self.comm.allreduce(local, MPI.MIN))
+
+    def energy(self) -> float:
+        """Total energy at the current ``u``; +inf outside the domain (J ≤ 1)."""
+        if not self.min_J() > 1.0:
+            return np.inf
+        e = self.comm.allreduce(fem.assemble_scalar(self._E), MPI.SUM)
+        e += sum(item.energy() for item in self.items)
+        return float(e) if np.isfinite(e) else np.inf
+
+    def assemble_residual(self, b: PETSc.Vec | None = None) -> PETSc.Vec:
+        """∇E at the current ``u`` (Dirichlet rows: u − g)."""
+        b = self._b if b is None else b
+        with b.localForm() as loc:
+            loc.set(0.0)
+        fem_petsc.assemble_vector(b, self._F)
+        fem_petsc.apply_lifting(b, [self._J], bcs=[self.bcs], x0=[self.u.x.petsc_vec], alpha=-1.0)
+        b.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
+        for item in self.items:
+            item.add_residual(b)
+        fem_petsc.set_bc(b, self.bcs, x0=self.u.x.petsc_vec, alpha=-1.0)
+        b.ghostUpdate(PETSc.InsertMode.INSERT, PETSc.ScatterMode.FORWARD)
+        return b
+
+    def create_matrix(self) -> PETSc.Mat:
+        """Matrix with the form's pattern plus every item's couplings."""
+        pattern = fem.create_sparsity_pattern(self._J)
+        for item in self.items:
+            item.insert_sparsity(pattern)
+        pattern.finalize()
+        A = fem_petsc.create_matrix(self._J) if not self.items else None
+        if A is None:
+            from dolfinx.cpp.la.petsc import create_matrix
+
+            A = create_matrix(self.comm, pattern)
+        # pairs whose nodes are not both local to this rank, or that appear after the pattern
+        # was made, are added by PETSc's own allocation
+        A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
+        A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+        return A
+
+    def assemble_hessian(self, A: PETSc.Mat | None = None) -> PETSc.Mat:
+        """∇²E at the current ``u`` (no shift); Dirichlet rows are identity rows."""
+        A = self.create_matrix() if A is None else A
+        A.zeroEntries()
+        fem_petsc.assemble_matrix(A, self._J, self.bcs, diag=1.0)
+        A.assemble()
+        if self.items:
+            for item in self.items:
+                item.add_jacobian(A)
+            A.assemble()
+        return A
+
+    # -- SNES callbacks -----------------------------------------------------------------------
+    def _objective(self, snes, x) -> float:
+        self._set_state(x)
+        return self.energy()
+
+    def _function(self, snes, x, b) -> None:
+        self._set_state(x)
+        self.assemble_residual(b)
+
+    def _jacobian(self, snes, x, A, P) -> None:
+        self._set_state(x)
+        self.assemble_hessian(A)
+        fnorm = snes.getFunctionNorm()
+        shift = self.shift_factor * fnorm
+        if shift > 0:
+            self._add_shift(A, shift)
+        # factorise here to read the inertia; SNES's own solve reuses this factorisation
+        ksp = snes.getKSP()
+        ksp.setOperators(A, A)
+        pc = ksp.getPC()
+        diag_scale = A.getDiagonal().norm(PETSc.NormType.INFINITY) / max(
+            self._mass.norm(PETSc.NormType.INFINITY), 1e-300
+        )
+        for _ in range(30):
+            pc.setUp()
+            inertia = pc.getFactorMatrix().getInertia()
+            if inertia[0] == 0:
+                break
+            extra = max(shift, 1e-6 * diag_scale)
+            self._add_shift(A, extra)
+            shift += extra
+        self.last_inertia = inertia
+        self.shifts.append(shift)
+
+    def _add_shift(self, A: PETSc.Mat, shift: float) -> None:
+        self._mass.copy(self._shift_vec)
+        self._shift_vec.scale(shift)
+        A.setDiagonal(self._shift_vec, addv=PETSc.InsertMode.ADD_VALUES)
+        A.assemble()
+
+    def _precheck(self, x, y) -> None:
+        # SNES moves to x − λ y; shorten y so that J > 1 and the items stay valid
+        y.copy(self._step.x.petsc_vec)
+        self._step.x.petsc_vec.scale(-1.0)
+        self._step.x.scatter_forward()
+        alpha = 1.0
+        if self.gdim == 2 and self._cells.size:
+            F0 = self._gradu.eval(self._mesh, self._cells) + np.eye(2)
+            G = self._gradw.eval(self._mesh, self._cells)
+            alpha = _fraction_to_boundary(F0.reshape(-1, 2, 2), G.reshape(-1, 2, 2), self.tau)
+        for item in self.items:
+            alpha = min(alpha, item.max_step(self.u, self._step))
+        alpha = self.comm.allreduce(alpha, MPI.MIN)
+        if alpha < 1.0:
+            y.scale(alpha)
+
+    def _make_snes(self, phase: int) -> PETSc.SNES:
+        snes = PETSc.SNES().create(self.comm)
+        snes.setOptionsPrefix(f"{self.prefix}p{phase}_")
+        snes.setType("newtonls")
+        snes.getLineSearch().setType("bt")
+        ksp = snes.getKSP()
+        ksp.setType("preonly")
+        ksp.getPC().setType("cholesky")
+        ksp.getPC().setFactorSolverType("mumps")
+        # MUMPS reads these whenever it (re)creates the factor, e.g. after the contact
+        # pattern grew; null-pivot detection is required for the inertia
+        opts = PETSc.Options(snes.getOptionsPrefix())
+        opts["mat_mumps_icntl_24"] = 1
+        if self.comm.size > 1:
+            opts["mat_mumps_icntl_13"] = 1  # global inertia in parallel
+        snes.setFromOptions()  # user overrides under the prefix still apply
+        atol = self.polish_atol if phase == 1 else self.atol
+        snes.setTolerances(atol=atol, rtol=0.0, stol=0.0, max_it=self.max_it)
+        snes.setFunction(self._function, self._b)
+        snes.setJacobian(self._jacobian, self._A, self._A)
+        if phase == 1:
+            snes.setObjective(self._objective)
+        snes.setLineSearchPreCheck(self._precheck)
+        if self.monitor is not None:
+            snes.setMonitor(lambda s, it, fn: self.monitor(phase, it, fn))
+        return snes
+
+    # -- driver -------------------------------------------------------------------------------
+    def solve(self) -> SolveResult:
+        """Minimise from the current ``u``; ``u`` holds the final iterate."""
+        t0 = time.perf_counter()
+        self.shifts = []
+        self._A = self.create_matrix()
+        self.u.x.petsc_vec.copy(self._x)
+        self._set_state(self._x)
+        if not self.min_J() > 1.0:
+            raise DomainError(
+                f"initial state outside the Flory–Rehner domain: min J = {self.min_J():.6g} ≤ 1"
+            )
+        iters = [0, 0]
+        reason = 0
+        for phase in (1, 2):
+            snes = self._make_snes(phase)
+            snes.solve(None, self._x)
+            reason = snes.getConvergedReason()
+            iters[phase - 1] = snes.getIterationNumber()
+            fnorm = snes.getFunctionNorm()
+            snes.destroy()
+            if phase == 1 and reason < 0 and not (
+                reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
+                and fnorm < 1e3 * self.polish_atol
+            ):
+                break  # a genuine failure: not merely round-off in the energy
+            if phase == 1 and fnorm <= self.atol and reason > 0:
+                break
+        self._set_state(self._x)
+        b = self.assemble_residual()
+        rnorm = b.norm()
+        mj = self.min_J()
+        converged = reason > 0 and rnorm <= self.atol * (1 + 1e-12) and mj > 1.0
+        result = SolveResult(
+            converged=bool(converged),
+            reason=int(reason),
+            iterations=sum(iters),
+            residual_norm=float(rnorm),
+            energy=self.energy(),
+            min_J=mj,
+            wall_s=time.perf_counter() - t0,
+            inertia=self.last_inertia,
+            shifts=list(self.shifts),
+            phase_iterations=(iters[0], iters[1]),
+        )
+        return result
+
+    def inertia(self, shift: float = 0.0) -> tuple[int, int, int]:
+        """(negative, zero, positive) pivot counts of LDLᵀ of H + shift·M at the current u."""
+        A = self.assemble_hessian()
+        if shift > 0:
+            self._add_shift(A, shift)
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOperators(A, A)
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        pc.setFactorSetUpSolverType()
+        F = pc.getFactorMatrix()
+        F.setMumpsIcntl(24, 1)
+        if self.comm.size > 1:
+            F.setMumpsIcntl(13, 1)
+        pc.setUp()
+        result = pc.getFactorMatrix().getInertia()
+        ksp.destroy()
+        A.destroy()
+        return tuple(int(k) for k in result)

@@ -1,0 +1,158 @@
+"""Flory–Rehner equilibrium with SNES: free swelling, Taylor tests, domain errors."""
+
+import dolfinx_solver  # noqa: F401
+import gmsh
+import numpy as np
+import pytest
+import ufl
+from dolfinx import fem
+from dolfinx.io import gmsh as gmshio
+from mpi4py import MPI
+
+from hydrogel_dolfinx.block import distorted_unit_square
+from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
+from hydrogel_dolfinx.measure import StateProbe
+from hydrogel_dolfinx.monolith import free_swelling_ratio
+from hydrogel_dolfinx.solver import DomainError, Equilibrium
+
+
+def disk_mesh(comm, radius=1.0, h=0.1, center=(0.3, -0.2)):
+    gmsh.initialize()
+    gmsh.option.setNumber("General.Terminal", 0)
+    if comm.rank == 0:
+        tag = gmsh.model.occ.addDisk(*center, 0.0, radius, radius)
+        gmsh.model.occ.synchronize()
+        gmsh.model.addPhysicalGroup(2, [tag], 1)
+        gmsh.option.setNumber("Mesh.MeshSizeMax", h)
+        gmsh.model.mesh.generate(2)
+    mesh = gmshio.model_to_mesh(gmsh.model, comm, 0, gdim=2).mesh
+    gmsh.finalize()
+    return mesh
+
+
+def _energy(u, n_omega, chi=0.0):
+    return flory_rehner_energy(deformation_gradient(u), n_omega, chi) * ufl.dx
+
+
+@pytest.mark.parallel
+@pytest.mark.parametrize("n_omega", [1 / 20, 1 / 754])
+def test_free_disk_swells_to_J0_from_dry_mesh(n_omega):
+    comm = MPI.COMM_WORLD
+    mesh = disk_mesh(comm)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+    u = fem.Function(V)
+    # J = 1 exactly is the singular dry state: start 2 % stretched about a point off the
+    # centre, so the solve must also handle the translation this implies
+    u.interpolate(lambda x: 0.01 * np.vstack([x[0] - 2.0, x[1] + 1.0]))
+    X = V.tabulate_dof_coordinates()[:, :2]
+    eq = Equilibrium(u, _energy(u, n_omega))
+    result = eq.solve()
+    assert result.converged and result.reason > 0
+    j0 = free_swelling_ratio(n_omega)
+    m = StateProbe(u, n_omega, 0.0, j0).measure()
+    assert abs(m.mean_J - j0) < 1e-6 * j0
+    assert abs(m.pressure) < 1e-8
+    # rigid modes are zero modes of the Hessian: with the proximal shift the solve must not
+    # fling the body away; the centroid moves only by the initial guess's offset
+    n_own = V.dofmap.index_map.size_local
+    x = X[:n_own] + u.x.array.reshape(-1, 2)[:n_own]
+    centroid = comm.allreduce(x.sum(axis=0), MPI.SUM) / comm.allreduce(n_own, MPI.SUM)
+    assert np.linalg.norm(centroid - np.array([0.3, -0.2])) < 0.2
+    # a minimum: no negative eigenvalue beyond the rigid modes (tiny shift lifts those)
+    negative, _, _ = eq.inertia(shift=1e-8)
+    assert negative == 0
+
+
+def _taylor_remainders(f0, f1, h_values):
+    return np.array([np.linalg.norm(np.atleast_1d(f1(h) - f0(h))) for h in h_values])
+
+
+@pytest.mark.parallel
+def test_taylor_residual_and_jacobian_on_distorted_mesh():
+    comm = MPI.COMM_WORLD
+    mesh = distorted_unit_square(comm, 5, amplitude=0.3)
+    V = fem.functionspace(mesh, ("Lagrange", 2, (2,)))
+    u = fem.Function(V)
+    u.interpolate(lambda x: np.vstack([0.8 * x[0] + 0.1 * np.sin(3 * x[1]), 0.9 * x[1]]))
+    n_omega = fem.Constant(mesh, 1 / 20)  # constant and chi: the per-cell path is tested below
+    eq = Equilibrium(u, _energy(u, n_omega, 0.2))
+    rng = np.random.default_rng(3 + comm.rank)
+    du = fem.Function(V)
+    du.x.array[:] = rng.uniform(-1, 1, du.x.array.size) * 0.05
+    du.x.scatter_forward()
+    u0 = u.x.array.copy()
+
+    def at(h):
+        u.x.array[:] = u0 + h * du.x.array
+        eq.refresh()
+
+    at(0.0)
+    E0 = eq.energy()
+    g0 = eq.assemble_residual().copy()
+    H0 = eq.assemble_hessian()
+    Hdu = g0.duplicate()
+    H0.mult(du.x.petsc_vec, Hdu)
+    slope = g0.dot(du.x.petsc_vec)
+    hs = 0.1 * 0.5 ** np.arange(5)
+    rE, rg = [], []
+    for h in hs:
+        at(h)
+        rE.append(abs(eq.energy() - E0 - h * slope))
+        g = eq.assemble_residual().copy()
+        g.axpy(-1.0, g0)
+        g.axpy(-h, Hdu)
+        rg.append(g.norm())
+    for r in (np.array(rE), np.array(rg)):
+        rates = np.log2(r[:-1] / r[1:])
+        assert np.all(rates > 1.9), rates  # second-order remainder
+
+
+def test_cellwise_parameters_taylor_and_values():
+    from dolfinx import mesh as dmesh
+
+    from hydrogel_dolfinx.material import cellwise_parameters
+
+    comm = MPI.COMM_WORLD
+    msh = distorted_unit_square(comm, 4)
+    tdim = msh.topology.dim
+    cells = np.arange(msh.topology.index_map(tdim).size_local, dtype=np.int32)
+    mid = dmesh.compute_midpoints(msh, tdim, cells)
+    tags = np.where(mid[:, 0] < 0.5, 1, 2).astype(np.int32)
+    ct = dmesh.meshtags(msh, tdim, cells, tags)
+    n_omega, chi = cellwise_parameters(msh, ct, {1: (1 / 20, 0.0), 2: (1 / 754, 0.5)})
+    assert set(np.unique(n_omega.x.array)) == {1 / 20, 1 / 754}
+    with pytest.raises(ValueError, match="n_omega"):
+        cellwise_parameters(msh, ct, {1: (0.0, 0.0), 2: (1 / 754, 0.0)})
+    with pytest.raises(ValueError, match="missing"):
+        cellwise_parameters(msh, ct, {1: (1 / 20, 0.0)})
+
+
+def test_domain_error_instead_of_nan():
+    comm = MPI.COMM_WORLD
+    mesh = distorted_unit_square(comm, 4)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+    u = fem.Function(V)
+    u.interpolate(lambda x: np.vstack([-0.2 * x[0], 0.0 * x[1]]))  # J = 0.8 < 1
+    probe = StateProbe(u, 1 / 20, 0.0, free_swelling_ratio(1 / 20))
+    with pytest.raises(DomainError, match="J"):
+        probe.measure()
+    eq = Equilibrium(u, _energy(u, 1 / 20))
+    assert eq.energy() == np.inf
+    with pytest.raises(DomainError, match="min J"):
+        eq.solve()
+    u.interpolate(lambda x: np.vstack([-2.0 * x[0], 1.0 * x[1]]))  # inverted: J < 0
+    with pytest.raises(DomainError):
+        probe.measure()
+
+
+@pytest.mark.parallel
+def test_step_never_leaves_domain_near_dry_limit():
+    """Block compressed to J ≈ 1.02 with the interior far off: the fraction-to-boundary rule
+    must keep every iterate at J > 1 and still converge."""
+    from hydrogel_dolfinx.block import solve_block
+
+    n_omega = 1 / 20
+    phi = free_swelling_ratio(n_omega) / 1.02
+    m, result = solve_block(n_omega, phi, n=4)
+    assert result.converged and result.min_J > 1.0
+    assert np.isfinite(m.pressure) and m.pressure > 10.0
