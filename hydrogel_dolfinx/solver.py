@@ -1,14 +1,18 @@
 """Energy minimisation with PETSc SNES: UFL elastic energy plus extra "items" (e.g. contact).
 
 The total energy is ``E(u) = ∫ W dX + Σ_items E_item(u)``. SNES Newton solves ∇E = 0 with the
-Jacobian ``H = ∇²E`` and three safeguards that make it robust on packings:
+Jacobian ``H = ∇²E`` and these safeguards that make it robust on packings:
 
 * **Proximal (Levenberg–Marquardt) shift.** The linear system is ``(H + λ M) δ = −∇E`` with
-  ``M`` the lumped (dry) mass matrix and ``λ = c ‖∇E‖``. Free particles, rattlers and the
-  global translation are zero modes of ``H``; the shift bounds their step by ``1/(c·area)``
-  and vanishes at convergence, so the converged state is an exact stationary point and the
-  local rate stays quadratic. If the factorisation ``LDLᵀ`` (MUMPS) shows negative pivots,
-  the shift grows until the matrix is positive definite, so every step is a descent step.
+  ``M`` the lumped (dry) mass matrix and ``λ = c ‖∇E‖ min(1, ‖∇E‖/g_ref)``. Free particles,
+  rattlers and the global translation are zero modes of ``H``; far from equilibrium the
+  shift bounds their step by ``~1/(c·area)``; it vanishes like ``‖∇E‖²`` at convergence, so
+  the converged state is an exact stationary point and soft modes (a particle's rotation
+  against frictionless facets) are not slowed down: the local rate stays quadratic. If the
+  factorisation ``LDLᵀ`` (MUMPS) shows negative pivots, the shift grows until the matrix is
+  positive definite, so every step is a descent step.
+* **Saddles.** :meth:`Equilibrium.lowest_mode` gives the direction of negative curvature
+  (SLEPc) so a protocol can leave a saddle (e.g. a straight chain of disks that buckles).
 * **Fraction to the boundary.** Before the line search, the step is shortened so that
   ``J = det F`` stays above 1 everywhere (exact for P1 in 2D: ``J`` is quadratic along the
   step); items can shorten it further (contact: no pair distance is more than halved).
@@ -127,7 +131,8 @@ class Equilibrium:
         items: non-UFL energy terms.
         atol: absolute tolerance on ‖∇E‖₂.
         polish_atol: residual at which the energy line search hands over to phase 2.
-        shift_factor: c in λ = c ‖∇E‖ (0 disables the proximal shift).
+        shift_factor: c in λ = c ‖∇E‖ min(1, ‖∇E‖/g_ref) (0 disables the proximal shift).
+        shift_reference: g_ref, the residual below which the shift decays quadratically.
         max_it: Newton iterations per phase.
         prefix: PETSc options prefix (unique per instance).
     """
@@ -144,6 +149,7 @@ class Equilibrium:
         atol: float = 1e-9,
         polish_atol: float = 1e-6,
         shift_factor: float = 1.0,
+        shift_reference: float = 1.0,
         max_it: int = 100,
         tau: float = 0.9,
         prefix: str | None = None,
@@ -157,6 +163,7 @@ class Equilibrium:
         self.atol = atol
         self.polish_atol = max(polish_atol, atol)
         self.shift_factor = shift_factor
+        self.shift_reference = shift_reference
         self.max_it = max_it
         self.tau = tau
         self.monitor = monitor
@@ -278,7 +285,7 @@ class Equilibrium:
         self._set_state(x)
         self.assemble_hessian(A)
         fnorm = snes.getFunctionNorm()
-        shift = self.shift_factor * fnorm
+        shift = self.shift_factor * fnorm * min(1.0, fnorm / self.shift_reference)
         if shift > 0:
             self._add_shift(A, shift)
         # factorise here to read the inertia; SNES's own solve reuses this factorisation
@@ -394,6 +401,72 @@ class Equilibrium:
             phase_iterations=(iters[0], iters[1]),
         )
         return result
+
+    def lowest_mode(self, tol: float = 1e-8) -> tuple[float, PETSc.Vec]:
+        """Lowest eigenpair of H v = λ M v at the current u (SLEPc, shift-and-invert).
+
+        The shift σ is lowered until H − σM is positive definite (MUMPS inertia), so the
+        eigenvalue nearest σ is the lowest one. Used to leave saddle points along the
+        direction of steepest negative curvature.
+        """
+        from slepc4py import SLEPc
+
+        H = self.assemble_hessian()
+        scale = H.getDiagonal().norm(PETSc.NormType.INFINITY) / max(
+            self._mass.norm(PETSc.NormType.INFINITY), 1e-300)
+        sigma = -1e-8 * scale
+        while self._negative_count(H, -sigma) > 0:
+            sigma *= 10.0
+        Mmat = H.duplicate()
+        Mmat.zeroEntries()
+        mass = self._mass.copy()
+        with mass.localForm() as loc:  # Dirichlet dofs: unit mass keeps B definite
+            loc.array[loc.array == 0.0] = 1.0
+        Mmat.setDiagonal(mass)
+        Mmat.assemble()
+        eps = SLEPc.EPS().create(self.comm)
+        eps.setOperators(H, Mmat)
+        eps.setProblemType(SLEPc.EPS.ProblemType.GHEP)
+        eps.setWhichEigenpairs(SLEPc.EPS.Which.TARGET_REAL)
+        eps.setTarget(sigma)
+        st = eps.getST()
+        st.setType(SLEPc.ST.Type.SINVERT)
+        ksp = st.getKSP()
+        ksp.setType("preonly")
+        ksp.getPC().setType("cholesky")
+        ksp.getPC().setFactorSolverType("mumps")
+        eps.setDimensions(1)
+        eps.setTolerances(tol, 200)
+        eps.solve()
+        if eps.getConverged() < 1:
+            raise RuntimeError("lowest eigenmode did not converge")
+        v = H.createVecRight()
+        value = eps.getEigenpair(0, v).real
+        eps.destroy()
+        Mmat.destroy()
+        H.destroy()
+        return float(value), v
+
+    def _negative_count(self, H: PETSc.Mat, shift: float) -> int:
+        A = H.duplicate(copy=True)
+        if shift:
+            self._add_shift(A, shift)
+        ksp = PETSc.KSP().create(self.comm)
+        ksp.setOperators(A, A)
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        pc.setFactorSetUpSolverType()
+        F = pc.getFactorMatrix()
+        F.setMumpsIcntl(24, 1)
+        if self.comm.size > 1:
+            F.setMumpsIcntl(13, 1)
+        pc.setUp()
+        negative = pc.getFactorMatrix().getInertia()[0]
+        ksp.destroy()
+        A.destroy()
+        return int(negative)
 
     def inertia(self, shift: float = 0.0) -> tuple[int, int, int]:
         """(negative, zero, positive) pivot counts of LDLᵀ of H + shift·M at the current u."""

@@ -1,0 +1,224 @@
+"""Quasi-static protocols: compression of a packing from free swelling to a target Π or φ.
+
+Each step maps every node and the cell affinely, ``x → s x`` with ``s = e^{−δ}``, and
+re-equilibrates. The step ``δ`` (in ln L) adapts: halved when SNES fails or a state is outside
+the domain (the last accepted state is restored), grown ×1.5 after an easy step, and capped
+so that Π does not jump by more than ``max_pressure_step`` (extrapolated from the last two
+states) and the target is not overshot. Every accepted state is an equilibrium (SNES reason
+> 0 at the configured ``atol``) whose Hessian has no negative eigenvalue beyond the rigid
+modes; a saddle is perturbed (seeded) and relaxed again.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+
+import numpy as np
+from mpi4py import MPI
+
+from .io import RunDirectory
+from .model import PackingConfig, PackingModel
+from .solver import DomainError
+
+__all__ = ["CompressionControl", "compress"]
+
+
+@dataclass(frozen=True)
+class CompressionControl:
+    target_pressure: float | None = 4.0
+    target_phi: float | None = None
+    step: float = 0.01  # initial δ = −Δ ln L
+    min_step: float = 1e-5
+    max_step: float = 0.05
+    max_pressure_step: float = 0.5  # NkT per step, above jamming
+    easy_iterations: int = 8
+    max_steps: int = 2000
+    saddle_retries: int = 3
+
+    def __post_init__(self):
+        if self.target_pressure is None and self.target_phi is None:
+            raise ValueError("give target_pressure or target_phi")
+        if self.target_pressure is not None and not self.target_pressure > 0:
+            raise ValueError(f"target_pressure must be > 0, got {self.target_pressure}")
+        if not 0 < self.min_step <= self.step <= self.max_step:
+            raise ValueError(
+                f"steps must satisfy 0 < min_step <= step <= max_step, got "
+                f"{self.min_step}, {self.step}, {self.max_step}"
+            )
+
+
+def _reached(row: dict, control: CompressionControl) -> bool:
+    if control.target_pressure is not None and row["pressure"] >= control.target_pressure:
+        return True
+    return control.target_phi is not None and row["phi"] >= control.target_phi
+
+
+def _validate_target(config: PackingConfig, control: CompressionControl) -> None:
+    if control.target_phi is not None and not 0 < control.target_phi < config.j0:
+        raise ValueError(
+            f"target_phi must lie in (0, J0) = (0, {config.j0:.6g}) for n_omega = "
+            f"{config.n_omega:g}: φ ≥ J0 would compress the gel below its dry volume"
+        )
+
+
+def _relax(model: PackingModel, step_index: int, retries: int):
+    """Equilibrate; at a saddle, step along the lowest eigenmode (the side of lower energy)
+    and relax again."""
+    result = model.equilibrate()
+    negative = model.negative_eigenvalues() if result.converged else -1
+    tries = 0
+    iterations = result.iterations
+    while result.converged and negative > 0 and tries < retries:
+        tries += 1
+        _, mode = model.solver.lowest_mode()
+        # scale the mode so the largest nodal move is a tenth of the contact range
+        amp = model.comm.allreduce(float(np.abs(mode.array).max(initial=0.0)), MPI.MAX)
+        step = mode.array / max(amp, 1e-300) * 0.1 * model.law.R
+        u0 = model.u.x.array.copy()
+        n_own = step.size
+        energies = []
+        for sign in (1.0, -1.0):
+            trial = u0.copy()
+            trial[:n_own] += sign * step
+            model.set_state(trial, model.box)
+            energies.append(model.solver.energy())
+        sign = 1.0 if energies[0] <= energies[1] else -1.0
+        trial = u0.copy()
+        trial[:n_own] += sign * step
+        model.set_state(trial, model.box)
+        result = model.equilibrate()
+        iterations += result.iterations
+        negative = model.negative_eigenvalues() if result.converged else -1
+    return result, negative, iterations
+
+
+def compress(
+    config: PackingConfig,
+    control: CompressionControl,
+    out,
+    *,
+    resume: bool = False,
+    comm: MPI.Comm = MPI.COMM_WORLD,
+    progress: bool = True,
+    log=None,
+) -> list[dict]:
+    """Run (or resume) a compression; returns the rows of ``compression.csv``."""
+    _validate_target(config, control)
+    params = {"config": config.as_dict(), "control": control.__dict__.copy()}
+    run = RunDirectory(out, table="compression", parameters=params, resume=resume, comm=comm)
+    t_start = time.perf_counter()
+    model = PackingModel(config, comm)
+    rows: list[dict] = []
+    delta = control.step
+    saved = run.load() if resume else None
+    if saved is not None:
+        X, u, box, rows, ctrl = saved
+        model.scatter_state(X, u, box)
+        delta = ctrl["delta"]
+    run.update_json(mesh=model.statistics(), status="running")
+    say = log if (log is not None and comm.rank == 0) else (lambda *_: None)
+
+    bar = None
+    if progress and comm.rank == 0:
+        from tqdm import tqdm
+
+        total = control.target_pressure if control.target_pressure else control.target_phi
+        unit = "NkT" if control.target_pressure else "φ"
+        bar = tqdm(total=total, unit=unit, desc="compress", leave=True,
+                   bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} {unit} [{elapsed}<{remaining}]")
+
+    def advance_bar(row):
+        if bar is not None:
+            value = row["pressure"] if control.target_pressure else row["phi"]
+            bar.n = min(max(value, 0.0), bar.total)
+            bar.set_postfix(phi=f"{row['phi']:.3f}", step=row["step"])
+            bar.refresh()
+
+    def accept(result, negative, iterations, wall):
+        row = {"step": len(rows)}
+        row.update(model.measure())
+        row.update(
+            snes_iterations=iterations,
+            snes_reason=result.reason,
+            residual_norm=result.residual_norm,
+            negative_eigenvalues=negative,
+            step_delta=delta,
+            wall_s=wall,
+        )
+        rows.append(row)
+        X, u = model.gather_state()
+        run.save(X, u, model.box, rows, {"delta": delta})
+        advance_bar(row)
+        say(_format_row(row))
+        return row
+
+    if not rows:  # the free-swelling start must itself be an equilibrium
+        t0 = time.perf_counter()
+        result, negative, iterations = _relax(model, 0, control.saddle_retries)
+        if not result.converged:
+            raise RuntimeError(f"initial free-swelling state did not converge: {result}")
+        accept(result, negative, iterations, time.perf_counter() - t0)
+    else:
+        advance_bar(rows[-1])
+
+    status = "completed"
+    while not _reached(rows[-1], control):
+        if len(rows) > control.max_steps:
+            status = "stopped: max_steps"
+            break
+        delta = min(delta, _pressure_cap(rows, control), control.max_step)
+        u_prev, box_prev = model.get_state()
+        t0 = time.perf_counter()
+        s = math.exp(-delta)
+        model.deform_affine([s, s])
+        try:
+            result, negative, iterations = _relax(model, len(rows), control.saddle_retries)
+            ok = result.converged and negative == 0
+        except DomainError:
+            ok, result = False, None
+        if not ok:
+            model.set_state(u_prev, box_prev)
+            delta *= 0.5
+            say(f"  step rejected (reason {getattr(result, 'reason', 'domain')}); "
+                f"δ → {delta:.3g}")
+            if delta < control.min_step:
+                status = "failed: step below min_step"
+                break
+            continue
+        accept(result, negative, iterations, time.perf_counter() - t0)
+        if iterations <= control.easy_iterations:
+            delta = min(1.5 * delta, control.max_step)
+    if bar is not None:
+        bar.close()
+    run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))
+    if status != "completed":
+        raise RuntimeError(f"compression {status} at φ = {rows[-1]['phi']:.4f}")
+    return rows
+
+
+def _pressure_cap(rows: list[dict], control: CompressionControl) -> float:
+    """Largest δ keeping ΔΠ ≤ max_pressure_step and Π ≤ target, by linear extrapolation."""
+    if len(rows) < 2:
+        return control.max_step
+    a, b = rows[-2], rows[-1]
+    dlnL = math.log(a["box_length"] / b["box_length"])
+    slope = (b["pressure"] - a["pressure"]) / dlnL if dlnL > 0 else 0.0
+    if slope <= 1e-12:
+        return control.max_step
+    cap = control.max_pressure_step / slope
+    if control.target_pressure is not None:
+        remaining = control.target_pressure - b["pressure"]
+        # aim slightly past the target so that the last step reaches it
+        cap = min(cap, max(1.02 * remaining / slope, control.min_step))
+    return max(cap, control.min_step)
+
+
+def _format_row(row: dict) -> str:
+    return (
+        f"step {row['step']:4d}  φ = {row['phi']:.4f}  Π = {row['pressure']:.4f} "
+        f"(monolith {row['pressure_monolith']:.4f})  contacts {row['n_contacts']:3d}  "
+        f"SNES {row['snes_iterations']:3d}  neg {row['negative_eigenvalues']}  "
+        f"{row['wall_s']:.2f} s"
+    )
