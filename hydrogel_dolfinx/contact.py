@@ -6,16 +6,16 @@ Pair potential (soft inverse power law) with strength ``V0``, length ``R`` and e
     V'(r)  = -a V(r) / r,
     V''(r) = a (a + 1) V(r) / r^2.
 
-It is cut off at ``rc`` by subtracting the second-order Taylor polynomial of ``V`` at ``rc``,
-so that energy, force *and stiffness* vanish continuously there:
+It is cut off at ``rc`` in shifted-force form so that energy and force are continuous there:
 
-    phi(r)   = V(r) - V(rc) - V'(rc) (r - rc) - V''(rc) (r - rc)^2 / 2     for r < rc,
-    phi'(r)  = V'(r) - V'(rc) - V''(rc) (r - rc),
-    phi''(r) = V''(r) - V''(rc),                  all zero for r >= rc.
+    phi(r) = V(r) - V(rc) - V'(rc) (r - rc)   for r < rc,   phi(r) = 0   for r >= rc,
+    phi'(r) = V'(r) - V'(rc),   phi''(r) = V''(r)           (r < rc; all zero beyond).
 
-A continuous ``phi''`` matters for Newton: pairs entering or leaving the cut-off do not make
-the Hessian jump. Because ``V'`` is concave and ``V''`` decreasing, ``phi' < 0`` and
-``phi'' > 0`` inside ``rc``: the law stays purely repulsive and convex.
+(``phi''`` jumps from ``V''(rc)`` to 0 at ``rc``.) This is deliberate: a contact that barely
+touches keeps a finite stiffness, so Newton's method on the piecewise-smooth energy stays
+superlinear (semismooth) instead of slowing down on the degenerate, cubic energy of a
+cut-off that is also C² — the situation of every contact near jamming and of rattlers.
+
 For a list of pairs ``(i, j)`` with
 ``d = mi(x_i - x_j)`` (minimum image in the periodic cell), ``r = |d|`` and ``n = d / r``:
 
@@ -55,7 +55,7 @@ __all__ = [
 
 @dataclass(frozen=True)
 class ContactLaw:
-    """Inverse-power contact law ``V(r) = V0 (r/R)^(-a)`` cut off at ``rc``.
+    """Shifted-force inverse-power contact law ``V(r) = V0 (r/R)^(-a)`` cut off at ``rc``.
 
     ``rc=None`` means ``rc = 1.5 R``; the resolved value is stored.
     """
@@ -101,11 +101,9 @@ def pair_potential(
     v = law.V(rs)
     vc = law.V0 * (rc / law.R) ** (-a)
     dvc = -a * vc / rc
-    d2vc = a * (a + 1.0) * vc / (rc * rc)
-    t = rs - rc
-    phi = np.where(inside, v - vc - dvc * t - 0.5 * d2vc * t * t, 0.0)
-    dphi = np.where(inside, -a * v / rs - dvc - d2vc * t, 0.0)
-    d2phi = np.where(inside, a * (a + 1.0) * v / (rs * rs) - d2vc, 0.0)
+    phi = np.where(inside, v - vc - dvc * (rs - rc), 0.0)
+    dphi = np.where(inside, -a * v / rs - dvc, 0.0)
+    d2phi = np.where(inside, a * (a + 1.0) * v / (rs * rs), 0.0)
     return phi, dphi, d2phi
 
 

@@ -1,6 +1,9 @@
 """Quasi-static protocols: compression of a packing from free swelling to a target Π or φ.
 
-Each step maps every node and the cell affinely, ``x → s x`` with ``s = e^{−δ}``, and
+Up to jamming the particles carry no load and keep their free-swollen circular shape, so that
+stage is solved as rigid disks (:mod:`hydrogel_dolfinx.jamming`); the FE compression starts
+from the jammed disks, just past jamming. Each FE step maps every node and the cell
+affinely, ``x → s x`` with ``s = e^{−δ}``, and
 re-equilibrates. The step ``δ`` (in ln L) adapts: halved when SNES fails or a state is outside
 the domain (the last accepted state is restored), grown ×1.5 after an easy step, and capped
 so that Π does not jump by more than ``max_pressure_step`` (extrapolated from the last two
@@ -18,8 +21,10 @@ from dataclasses import dataclass
 import numpy as np
 from mpi4py import MPI
 
+from .config import PackingConfig
 from .io import RunDirectory
-from .model import PackingConfig, PackingModel
+from .jamming import jam_disks
+from .model import PackingModel
 from .solver import DomainError
 
 __all__ = ["CompressionControl", "compress"]
@@ -35,7 +40,8 @@ class CompressionControl:
     max_pressure_step: float = 0.5  # NkT per step, above jamming
     easy_iterations: int = 8
     max_steps: int = 2000
-    saddle_retries: int = 3
+    saddle_retries: int = 5
+    jamming_overlap: float = 1e-2  # mean disk overlap (of σ) where the FE stage starts
 
     def __post_init__(self):
         if self.target_pressure is None and self.target_phi is None:
@@ -63,34 +69,41 @@ def _validate_target(config: PackingConfig, control: CompressionControl) -> None
         )
 
 
-def _relax(model: PackingModel, step_index: int, retries: int):
-    """Equilibrate; at a saddle, step along the lowest eigenmode (the side of lower energy)
-    and relax again."""
-    result = model.equilibrate()
-    negative = model.negative_eigenvalues() if result.converged else -1
-    tries = 0
-    iterations = result.iterations
-    while result.converged and negative > 0 and tries < retries:
-        tries += 1
-        _, mode = model.solver.lowest_mode()
-        # scale the mode so the largest nodal move is a tenth of the contact range
-        amp = model.comm.allreduce(float(np.abs(mode.array).max(initial=0.0)), MPI.MAX)
-        step = mode.array / max(amp, 1e-300) * 0.1 * model.law.R
-        u0 = model.u.x.array.copy()
-        n_own = step.size
-        energies = []
-        for sign in (1.0, -1.0):
-            trial = u0.copy()
-            trial[:n_own] += sign * step
-            model.set_state(trial, model.box)
-            energies.append(model.solver.energy())
-        sign = 1.0 if energies[0] <= energies[1] else -1.0
+def _escape_saddle(model: PackingModel) -> None:
+    """Step along the lowest Hessian eigenmode, to the side of lower energy; the largest nodal
+    move is a tenth of the contact range (enough to leave the saddle, not to jump a facet)."""
+    _, mode = model.solver.lowest_mode()
+    amp = model.comm.allreduce(float(np.abs(mode.array).max(initial=0.0)), MPI.MAX)
+    step = mode.array / max(amp, 1e-300) * 0.1 * model.law.R
+    u0 = model.u.x.array.copy()
+    n_own = step.size
+    trials = []
+    for sign in (1.0, -1.0):
         trial = u0.copy()
         trial[:n_own] += sign * step
         model.set_state(trial, model.box)
+        trials.append((model.solver.energy(), sign))
+    sign = min(trials)[1]
+    trial = u0.copy()
+    trial[:n_own] += sign * step
+    model.set_state(trial, model.box)
+
+
+def _relax(model: PackingModel, retries: int):
+    """Equilibrate to a local minimum. A converged saddle, or a solve that stalled on negative
+    curvature (the modified Newton step barely moves along an unstable direction whose
+    gradient is tiny), is left along the lowest eigenmode and relaxed again."""
+    iterations = 0
+    for attempt in range(retries + 1):
         result = model.equilibrate()
         iterations += result.iterations
         negative = model.negative_eigenvalues() if result.converged else -1
+        if result.converged and negative == 0:
+            break
+        if not result.converged and result.negative_curvature == 0:
+            break  # a failure not caused by an unstable direction: let the caller cut back
+        if attempt < retries:
+            _escape_saddle(model)
     return result, negative, iterations
 
 
@@ -154,11 +167,18 @@ def compress(
         say(_format_row(row))
         return row
 
-    if not rows:  # the free-swelling start must itself be an equilibrium
+    if not rows:
         t0 = time.perf_counter()
-        result, negative, iterations = _relax(model, 0, control.saddle_retries)
+        jam = jam_disks(model.packing.centers, model.contact_disk_radii(), model.box,
+                        overlap=control.jamming_overlap)
+        model.place_free_swollen(jam.centers, jam.box)
+        run.update_json(jamming={k: v for k, v in jam.__dict__.items()
+                                 if k not in ("centers", "box")} | {"box": jam.box.tolist()})
+        say(f"rigid-disk stage: jammed at box {jam.box[0]:.4f} ({jam.steps} relaxations, "
+            f"{jam.n_contacts} contacts, mean overlap {jam.mean_overlap:.3g})")
+        result, negative, iterations = _relax(model, control.saddle_retries)
         if not result.converged:
-            raise RuntimeError(f"initial free-swelling state did not converge: {result}")
+            raise RuntimeError(f"first state past jamming did not converge: {result}")
         accept(result, negative, iterations, time.perf_counter() - t0)
     else:
         advance_bar(rows[-1])
@@ -174,7 +194,7 @@ def compress(
         s = math.exp(-delta)
         model.deform_affine([s, s])
         try:
-            result, negative, iterations = _relax(model, len(rows), control.saddle_retries)
+            result, negative, iterations = _relax(model, control.saddle_retries)
             ok = result.converged and negative == 0
         except DomainError:
             ok, result = False, None

@@ -17,8 +17,11 @@ Jacobian ``H = ∇²E`` and these safeguards that make it robust on packings:
   ``J = det F`` stays above 1 everywhere (exact for P1 in 2D: ``J`` is quadratic along the
   step); items can shorten it further (contact: no pair distance is more than halved).
 * **Energy line search, then residual polish.** Phase 1 backtracks on the energy (a domain
-  error, J ≤ 1, is an infinite energy). Near the minimum the energy decrease drops below
-  round-off, so phase 2 finishes with Newton steps under a residual-norm line search.
+  error, J ≤ 1, is an infinite energy); it also carries soft modes (a particle leaving a
+  contact) to their end. Once the energy decrease of a step drops below round-off, its line
+  search stalls and phase 2 finishes with plain Newton steps (no inertia correction) under a
+  residual-norm line search; whether the point reached is a minimum is then checked by the
+  caller with :meth:`Equilibrium.inertia`.
 
 A solve is accepted only if SNES's converged reason is positive at the absolute residual
 tolerance ``atol`` (ℓ² norm of the nodal force vector, in NkT × dry length).
@@ -77,6 +80,7 @@ class SolveResult:
     energy: float
     min_J: float
     wall_s: float
+    negative_curvature: int = 0  # Newton iterations that met negative curvature
     inertia: tuple[int, int, int] | None = None
     shifts: list[float] = field(default_factory=list)
     phase_iterations: tuple[int, int] = (0, 0)
@@ -130,7 +134,8 @@ class Equilibrium:
         bcs: Dirichlet conditions (u satisfies them on entry).
         items: non-UFL energy terms.
         atol: absolute tolerance on ‖∇E‖₂.
-        polish_atol: residual at which the energy line search hands over to phase 2.
+        polish_atol: phase 2 takes over only if the energy line search stalls (round-off)
+            below this residual; a stall above it is a failure.
         shift_factor: c in λ = c ‖∇E‖ min(1, ‖∇E‖/g_ref) (0 disables the proximal shift).
         shift_reference: g_ref, the residual below which the shift decays quadratically.
         max_it: Newton iterations per phase.
@@ -147,7 +152,7 @@ class Equilibrium:
         bcs: Sequence[fem.DirichletBC] = (),
         items: Sequence[EnergyItem] = (),
         atol: float = 1e-9,
-        polish_atol: float = 1e-6,
+        polish_atol: float = 1e-5,
         shift_factor: float = 1.0,
         shift_reference: float = 1.0,
         max_it: int = 100,
@@ -202,6 +207,8 @@ class Equilibrium:
         self._x = u.x.petsc_vec.copy()
         self._A = None
         self.shifts: list[float] = []
+        self.negative_curvature_seen = 0  # phase-1 Jacobians that needed the inertia fix
+        self._last_correction = 0.0
         self.last_inertia: tuple[int, int, int] | None = None
 
     # -- state and evaluation ---------------------------------------------------------------
@@ -288,23 +295,46 @@ class Equilibrium:
         shift = self.shift_factor * fnorm * min(1.0, fnorm / self.shift_reference)
         if shift > 0:
             self._add_shift(A, shift)
-        # factorise here to read the inertia; SNES's own solve reuses this factorisation
+        self.shifts.append(shift)
+        if self._phase != 1:
+            return  # the polish is plain Newton: it converges to the nearby stationary point
+        # factorise here to read the inertia (SNES's own solve reuses this factorisation).
+        # If H + λM is indefinite, find (by ×10 search, then geometric bisection) an extra
+        # shift just large enough to make it definite: the step is then a descent direction
+        # for the line search, and along an unstable mode it is long — too large a shift
+        # would only crawl away from a saddle.
         ksp = snes.getKSP()
         ksp.setOperators(A, A)
         pc = ksp.getPC()
-        diag_scale = A.getDiagonal().norm(PETSc.NormType.INFINITY) / max(
-            self._mass.norm(PETSc.NormType.INFINITY), 1e-300
-        )
-        for _ in range(30):
+        current = 0.0
+
+        def negatives(extra: float) -> tuple[int, int, int]:
+            nonlocal current
+            self._add_shift(A, extra - current)
+            current = extra
             pc.setUp()
-            inertia = pc.getFactorMatrix().getInertia()
-            if inertia[0] == 0:
-                break
-            extra = max(shift, 1e-6 * diag_scale)
-            self._add_shift(A, extra)
-            shift += extra
+            return pc.getFactorMatrix().getInertia()
+
+        inertia = negatives(0.0)
+        if inertia[0] > 0:
+            self.negative_curvature_seen += 1
+            diag_scale = A.getDiagonal().norm(PETSc.NormType.INFINITY) / max(
+                self._mass.norm(PETSc.NormType.INFINITY), 1e-300
+            )
+            lo, hi = 0.0, max(self._last_correction / 10.0, 1e-8 * diag_scale)
+            while negatives(hi)[0] > 0:
+                lo, hi = hi, 10.0 * hi
+            for _ in range(3 if lo > 0 else 0):
+                mid = np.sqrt(lo * hi)
+                if negatives(mid)[0] > 0:
+                    lo = mid
+                else:
+                    hi = mid
+            inertia = negatives(hi)
+            self._last_correction = hi
+            shift += hi
         self.last_inertia = inertia
-        self.shifts.append(shift)
+        self.shifts[-1] = shift
 
     def _add_shift(self, A: PETSc.Mat, shift: float) -> None:
         self._mass.copy(self._shift_vec)
@@ -328,7 +358,30 @@ class Equilibrium:
         if alpha < 1.0:
             y.scale(alpha)
 
+    def _phase1_converged(self, snes, it, norms):
+        """Default absolute test, plus a hand-over to phase 2 once the energy of successive
+        iterates changes by no more than its round-off (the energy line search is blind
+        there)."""
+        _, _, fnorm = norms
+        Reason = PETSc.SNES.ConvergedReason
+        if not np.isfinite(fnorm):
+            return Reason.DIVERGED_FNORM_NAN
+        if fnorm <= self.atol:
+            return Reason.CONVERGED_FNORM_ABS
+        self._set_state(snes.getSolution())
+        energy = self.energy()
+        history = self._energy_history
+        history.append(energy)
+        if len(history) > 1 and fnorm < self.polish_atol:
+            noise = 1e3 * np.finfo(float).eps * max(abs(energy), 1.0)
+            if history[-2] - energy <= noise:
+                return Reason.CONVERGED_ITS
+        if it >= self.max_it:
+            return Reason.DIVERGED_MAX_IT
+        return Reason.ITERATING
+
     def _make_snes(self, phase: int) -> PETSc.SNES:
+        self._phase = phase
         snes = PETSc.SNES().create(self.comm)
         snes.setOptionsPrefix(f"{self.prefix}p{phase}_")
         snes.setType("newtonls")
@@ -344,12 +397,14 @@ class Equilibrium:
         if self.comm.size > 1:
             opts["mat_mumps_icntl_13"] = 1  # global inertia in parallel
         snes.setFromOptions()  # user overrides under the prefix still apply
-        atol = self.polish_atol if phase == 1 else self.atol
+        atol = self.atol
         snes.setTolerances(atol=atol, rtol=0.0, stol=0.0, max_it=self.max_it)
         snes.setFunction(self._function, self._b)
         snes.setJacobian(self._jacobian, self._A, self._A)
         if phase == 1:
             snes.setObjective(self._objective)
+            self._energy_history = []
+            snes.setConvergenceTest(self._phase1_converged)
         snes.setLineSearchPreCheck(self._precheck)
         if self.monitor is not None:
             snes.setMonitor(lambda s, it, fn: self.monitor(phase, it, fn))
@@ -360,6 +415,7 @@ class Equilibrium:
         """Minimise from the current ``u``; ``u`` holds the final iterate."""
         t0 = time.perf_counter()
         self.shifts = []
+        self.negative_curvature_seen = 0
         self._A = self.create_matrix()
         self.u.x.petsc_vec.copy(self._x)
         self._set_state(self._x)
@@ -378,11 +434,11 @@ class Equilibrium:
             snes.destroy()
             if phase == 1 and reason < 0 and not (
                 reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
-                and fnorm < 1e3 * self.polish_atol
+                and fnorm < self.polish_atol
             ):
                 break  # a genuine failure: not merely round-off in the energy
             if phase == 1 and fnorm <= self.atol and reason > 0:
-                break
+                break  # otherwise (CONVERGED_ITS, or a stalled line search): polish
         self._set_state(self._x)
         b = self.assemble_residual()
         rnorm = b.norm()
@@ -396,6 +452,7 @@ class Equilibrium:
             energy=self.energy(),
             min_J=mj,
             wall_s=time.perf_counter() - t0,
+            negative_curvature=self.negative_curvature_seen,
             inertia=self.last_inertia,
             shifts=list(self.shifts),
             phase_iterations=(iters[0], iters[1]),

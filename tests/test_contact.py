@@ -25,7 +25,7 @@ LAW = ContactLaw(V0=0.7, R=1.0, a=12.0)  # rc = 1.5
 def config():
     """Random walk wrapped into the cell; pairs = all i<j with distance in (0.85R, 1.45R).
 
-    Every pair is inside the cut-off (cut-off correction active), safely away from rc and from the
+    Every pair is inside the cut-off (shifted form active), safely away from rc and from the
     steep core, and consecutive walk points straddle the periodic boundary.
     """
     rng = np.random.default_rng(11)
@@ -82,14 +82,12 @@ def test_cutoff_continuity():
     law = ContactLaw(V0=1.3, R=0.5, a=8.0, rc=0.9)
     eps = np.logspace(-2, -5, 4)
     phi, dphi, d2phi = pair_potential(law, law.rc - eps)
-    a, vc = law.a, law.V0 * (law.rc / law.R) ** (-law.a)
-    v3c = -a * (a + 1) * (a + 2) * vc / law.rc**3  # third derivative of V at rc, < 0
-    # Leading Taylor terms at rc (t = r - rc = -eps): phi ~ v3c t^3/6, phi' ~ v3c t^2/2,
-    # phi'' ~ v3c t, relative corrections O(eps): energy, force and stiffness vanish at rc.
-    np.testing.assert_array_less(np.abs(phi / (-v3c * eps**3 / 6) - 1), 20 * eps)
-    np.testing.assert_array_less(np.abs(dphi / (v3c * eps**2 / 2) - 1), 20 * eps)
-    np.testing.assert_array_less(np.abs(d2phi / (-v3c * eps) - 1), 20 * eps)
-    assert np.all(d2phi > 0) and np.all(dphi < 0) and np.all(phi > 0)
+    v2c = law.a * (law.a + 1) * law.V0 * (law.rc / law.R) ** (-law.a) / law.rc**2
+    # Leading Taylor terms at rc: phi ~ V''(rc) eps^2 / 2, phi' ~ -V''(rc) eps, errors O(eps).
+    np.testing.assert_array_less(np.abs(phi / (0.5 * v2c * eps**2) - 1), 10 * eps)
+    np.testing.assert_array_less(np.abs(dphi / (-v2c * eps) - 1), 10 * eps)
+    assert np.all(np.isfinite(d2phi)) and np.all(d2phi > 0)
+    np.testing.assert_allclose(d2phi[-1], v2c, rtol=1e-3)
     beyond = np.array([law.rc, law.rc + 1e-12, 1.5 * law.rc, 1e6, np.inf])
     for arr in pair_potential(law, beyond):
         np.testing.assert_array_equal(arr, 0.0)
@@ -101,10 +99,7 @@ def test_pair_potential_matches_closed_form_and_derivatives():
     phi, dphi, d2phi = pair_potential(law, r)
     v = law.V0 * (r / law.R) ** -law.a
     vc = law.V0 * (law.rc / law.R) ** -law.a
-    t = r - law.rc
-    d2vc = law.a * (law.a + 1) * vc / law.rc**2
-    expected = v - vc + law.a * vc / law.rc * t - 0.5 * d2vc * t**2
-    np.testing.assert_allclose(phi, expected, rtol=1e-12)
+    np.testing.assert_allclose(phi, v - vc + law.a * vc / law.rc * (r - law.rc), rtol=1e-12)
     h = 1e-6
     p_hi, d_hi, _ = pair_potential(law, r + h)
     p_lo, d_lo, _ = pair_potential(law, r - h)

@@ -1,0 +1,321 @@
+"""Command-line interface ``hydrogel-dolfinx``.
+
+Each subcommand is registered by one function ``_add_<name>(subparsers)`` listed in
+``_SUBCOMMANDS``; it builds its sub-parser and sets ``run=<callable(args) -> int>``. Run
+functions raise :class:`UsageError` for bad input, which ``main`` turns into
+``hydrogel-dolfinx: error: ...`` and exit code 2. Heavy modules (DOLFINx, matplotlib) are
+imported inside the run functions, so ``--help`` and ``monolith`` stay light.
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import sys
+from collections.abc import Callable, Sequence
+from pathlib import Path
+
+from . import __version__
+
+__all__ = ["UsageError", "build_parser", "main", "parse_fraction"]
+
+PROG = "hydrogel-dolfinx"
+
+
+class UsageError(ValueError):
+    """Invalid command-line input; the message names the offending option."""
+
+
+def parse_fraction(text: str) -> float:
+    """Parse ``"1/133"``, ``"0.05"`` or ``"5e-2"`` into a finite float.
+
+    Raises ``ValueError`` quoting ``text`` if it is not a number or a ratio ``a/b`` of two.
+    """
+    parts = text.strip().split("/")
+    try:
+        if len(parts) == 1:
+            value = float(parts[0])
+        elif len(parts) == 2:
+            value = float(parts[0]) / float(parts[1])
+        else:
+            raise ValueError
+    except (ValueError, ZeroDivisionError):
+        raise ValueError(f"cannot parse {text!r} as a number or a fraction a/b") from None
+    if not math.isfinite(value):
+        raise ValueError(f"{text!r} is not a finite number")
+    return value
+
+
+def _parse_list(text: str, option: str) -> list[tuple[str, float]]:
+    """Comma-separated numbers of ``option`` as (original text, value) pairs."""
+    items = [item.strip() for item in text.split(",") if item.strip()]
+    if not items:
+        raise UsageError(f"{option}: expected a comma-separated list of numbers, got {text!r}")
+    try:
+        return [(item, parse_fraction(item)) for item in items]
+    except ValueError as err:
+        raise UsageError(f"{option}: {err}") from None
+
+
+def _file_tag(text: str) -> str:
+    """File-name tag of an NΩ as typed: ``1/133`` → ``1_133``."""
+    return text.replace("/", "_").replace(" ", "")
+
+
+# --------------------------------------------------------------------------- monolith
+
+
+def _add_monolith(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "monolith",
+        help="analytic Π, K, μ of a homogeneous Flory–Rehner gel (Cauchy stresses)",
+        description=(
+            "Tabulate the exact 2D monolith: s(J) Cauchy mean stress, Π = −s, K = J ds/dJ, "
+            "μ = 1, φ = J0/J with s(J0) = 0. Writes one CSV per NΩ and a figure."
+        ),
+    )
+    parser.add_argument(
+        "--n-omega", default="1/20,1/133,1/754", metavar="LIST",
+        help="comma-separated NΩ values, fractions allowed (default: %(default)s)",
+    )
+    parser.add_argument("--chi", default="0", help="Flory χ parameter (default: %(default)s)")
+    parser.add_argument(
+        "--phi", default=None, metavar="LIST",
+        help="comma-separated volume fractions φ in (0, J0) (default: 8 values per NΩ from "
+        "1 to the φ where Π = 10 NkT)",
+    )
+    parser.add_argument(
+        "--out", type=Path, default=Path("results/monolith"),
+        help="output directory (default: %(default)s)",
+    )
+    parser.add_argument("--no-figure", action="store_true", help="do not write monolith.png")
+    parser.set_defaults(run=_run_monolith)
+
+
+_COLUMNS = ("phi", "J", "pressure", "K", "pressure_over_K", "mu")
+_HEADINGS = ("φ", "J", "Π", "K", "Π/K", "μ")
+_CSV_HEADER = "phi,J,Pi,K,Pi_over_K,mu"
+
+
+def _run_monolith(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .monolith import free_swelling_ratio, monolith_table
+    from .plots import phi_at_pressure
+
+    n_omegas = _parse_list(args.n_omega, "--n-omega")
+    try:
+        chi = parse_fraction(args.chi)
+    except ValueError as err:
+        raise UsageError(f"--chi: {err}") from None
+    for text, value in n_omegas:
+        if not value > 0:
+            raise UsageError(f"--n-omega: NΩ must be > 0, got {text!r}")
+    phis = None if args.phi is None else [v for _, v in _parse_list(args.phi, "--phi")]
+
+    # validate everything before writing anything
+    plans = []
+    for text, n_omega in n_omegas:
+        try:
+            j0 = free_swelling_ratio(n_omega, chi)
+        except ValueError as err:
+            raise UsageError(f"--n-omega/--chi: {err}") from None
+        if phis is None:
+            # Π = 10 NkT is about where the paper's packings stop; 8 rows keep the table short
+            try:
+                grid = np.linspace(1.0, phi_at_pressure(10.0, n_omega, chi), 8)
+            except ValueError as err:
+                raise UsageError(f"--phi: no default grid ({err}); give --phi") from None
+        else:
+            grid = np.asarray(phis)
+            bad = grid[(grid <= 0) | (grid >= j0)]
+            if bad.size:
+                raise UsageError(
+                    f"--phi: {bad[0]:g} is outside (0, J0) = (0, {j0:.6g}) for NΩ = {text}"
+                    " (φ ≥ J0 would compress the gel to or below its dry volume)"
+                )
+        plans.append((text, n_omega, j0, grid))
+
+    args.out.mkdir(parents=True, exist_ok=True)
+    written: list[Path] = []
+    for text, n_omega, j0, grid in plans:
+        table = monolith_table(n_omega, grid, chi)
+        print(f"NΩ = {text} (χ = {chi:g}): J0 = {j0:.6g}")
+        print("  ".join(f"{h:>12}" for h in _HEADINGS))
+        for row in zip(*(table[c] for c in _COLUMNS), strict=True):
+            print("  ".join(f"{v:>12.6g}" for v in row))
+        print()
+        path = args.out / f"monolith_{_file_tag(text)}.csv"
+        # 17 significant digits round-trip a double, so the CSV is as exact as the table
+        np.savetxt(
+            path, np.column_stack([table[c] for c in _COLUMNS]), delimiter=",", fmt="%.17g",
+            header=f"Cauchy monolith, d = 2, n_omega = {n_omega!r}, chi = {chi!r}, "
+            f"J0 = {j0!r}\n{_CSV_HEADER}",
+        )
+        written.append(path)
+    if not args.no_figure:
+        from .plots import monolith_figure
+
+        written.append(
+            monolith_figure(args.out / "monolith.png", [v for _, v in n_omegas], chi=chi)
+        )
+    for path in written:
+        print(f"wrote {path}")
+    return 0
+
+
+# --------------------------------------------------------------------------- compress
+
+
+def _add_compress(subparsers: argparse._SubParsersAction) -> None:
+    from .config import PackingConfig
+
+    d = PackingConfig.__dataclass_fields__
+    parser = subparsers.add_parser(
+        "compress",
+        help="compress a periodic bidisperse packing from free swelling to a target Π or φ",
+        description=(
+            "Quasi-static compression of n×n Flory–Rehner particles in a periodic square cell: "
+            "affine steps of the cell and all nodes, each re-equilibrated with PETSc SNES. "
+            "Writes compression.csv (a row per accepted state), run.json, checkpoint.npz and "
+            "pressure_phi.png to --out; --resume continues an interrupted run."
+        ),
+    )
+    arg = parser.add_argument
+    arg("--n", type=int, default=d["n"].default, help="particles per side, N = n² (≥ 2)")
+    arg("--seed", type=int, default=d["seed"].default, help="species assignment / jitter seed")
+    arg("--n-omega", default="1/133", help="cross-links per solvent volume NΩ (e.g. 1/133)")
+    arg("--chi", default="0", help="Flory χ (default 0)")
+    arg("--target-pressure", default=None, help="stop at Π ≥ this (NkT); default 4")
+    arg("--target-phi", default=None, help="stop at φ ≥ this instead")
+    arg("--surface-spacing", type=float, default=d["surface_spacing"].default,
+        help="dry surface node spacing h (default %(default)s)")
+    arg("--interior-spacing", type=float, default=None,
+        help="interior element size (default min(0.5, 6h))")
+    arg("--degree", type=int, default=1, choices=(1, 2), help="Lagrange degree of u")
+    arg("--contact-range", type=float, default=d["contact_range"].default, help="R / h")
+    arg("--contact-strength", type=float, default=d["contact_strength"].default,
+        help="V0 / (NkT h²)")
+    arg("--contact-exponent", type=float, default=d["contact_exponent"].default, help="a")
+    arg("--cutoff", type=float, default=d["cutoff"].default, help="rc / R")
+    arg("--atol", type=float, default=d["atol"].default, help="absolute residual tolerance")
+    arg("--step", type=float, default=0.01, help="initial compression step −Δ ln L")
+    arg("--max-step", type=float, default=0.05, help="largest compression step")
+    arg("--max-pressure-step", type=float, default=0.5, help="largest Π increase per step")
+    arg("--out", type=Path, default=Path("results/compress"), help="output directory")
+    arg("--resume", action="store_true", help="continue the run saved in --out")
+    arg("--quiet", action="store_true", help="no per-step lines (progress bar only)")
+    arg("--no-progress", action="store_true", help="no progress bar")
+    parser.set_defaults(run=_run_compress)
+
+
+def _number(value: str | None, option: str) -> float | None:
+    if value is None:
+        return None
+    try:
+        return parse_fraction(value)
+    except ValueError as err:
+        raise UsageError(f"{option}: {err}") from None
+
+
+def _run_compress(args: argparse.Namespace) -> int:
+    from mpi4py import MPI
+
+    from .config import PackingConfig
+    from .protocols import CompressionControl, compress
+
+    target_pressure = _number(args.target_pressure, "--target-pressure")
+    target_phi = _number(args.target_phi, "--target-phi")
+    if target_pressure is None and target_phi is None:
+        target_pressure = 4.0
+    try:
+        config = PackingConfig(
+            n=args.n, seed=args.seed, n_omega=_number(args.n_omega, "--n-omega"),
+            chi=_number(args.chi, "--chi"), surface_spacing=args.surface_spacing,
+            interior_spacing=args.interior_spacing, degree=args.degree,
+            contact_range=args.contact_range, contact_strength=args.contact_strength,
+            contact_exponent=args.contact_exponent, cutoff=args.cutoff, atol=args.atol,
+        )
+        control = CompressionControl(
+            target_pressure=target_pressure, target_phi=target_phi, step=args.step,
+            max_step=args.max_step, max_pressure_step=args.max_pressure_step,
+        )
+    except ValueError as err:
+        raise UsageError(_option_name(str(err))) from None
+    comm = MPI.COMM_WORLD
+    log = None if args.quiet else print
+    try:
+        rows = compress(config, control, args.out, resume=args.resume, comm=comm,
+                        progress=not args.no_progress, log=log)
+    except ValueError as err:  # bad target or an --out/--resume conflict, found before work
+        raise UsageError(_option_name(str(err))) from None
+    if comm.rank == 0:
+        from .plots import pressure_phi_figure
+
+        figure = pressure_phi_figure(
+            args.out / "pressure_phi.png",
+            [{"n_omega": config.n_omega, "chi": config.chi, "label": f"N = {args.n**2}",
+              "phi": [r["phi"] for r in rows], "pressure": [r["pressure"] for r in rows]}],
+        )
+        _print_pressure_table(rows)
+        print(f"wrote {args.out / 'compression.csv'}, {args.out / 'run.json'}, {figure}")
+    return 0
+
+
+def _option_name(message: str) -> str:
+    """Prefix a PackingConfig/CompressionControl message with the option it refers to."""
+    from .config import PackingConfig
+    from .protocols import CompressionControl
+
+    known = set(PackingConfig.__dataclass_fields__) | set(CompressionControl.__dataclass_fields__)
+    first = message.split(" ")[0]
+    if first in known:
+        return f"--{first.replace('_', '-')}: {message}"
+    if message.startswith("mesh too coarse"):
+        return f"--surface-spacing: {message}"
+    return message
+
+
+def _print_pressure_table(rows: list[dict]) -> None:
+    print(f"{'step':>5} {'φ':>8} {'Π':>9} {'Π mono':>9} {'Π/Π_mono−1':>11} {'contacts':>8}")
+    for r in rows:
+        mono = r["pressure_monolith"]
+        rel = r["pressure"] / mono - 1.0 if mono > 0.05 else float("nan")
+        print(f"{r['step']:>5d} {r['phi']:>8.4f} {r['pressure']:>9.4f} {mono:>9.4f} "
+              f"{rel:>11.2%} {r['n_contacts']:>8d}")
+
+
+# --------------------------------------------------------------------------- entry point
+
+# one registration function per subcommand, in the order shown by --help
+_SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
+    _add_monolith,
+    _add_compress,
+)
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG,
+        description="Finite-element packings of 2D Flory–Rehner hydrogel particles "
+        "(units: NkT = 1, dry small radius = 1; all stresses are Cauchy).",
+    )
+    parser.add_argument("--version", action="version", version=f"%(prog)s {__version__}")
+    subparsers = parser.add_subparsers(dest="command", required=True, metavar="COMMAND")
+    for add in _SUBCOMMANDS:
+        add(subparsers)
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    """Console entry point; returns the exit code (0 on success)."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    try:
+        return args.run(args)
+    except UsageError as err:
+        parser.error(str(err))  # prints "hydrogel-dolfinx: error: ..." and exits with 2
+
+
+if __name__ == "__main__":
+    sys.exit(main())

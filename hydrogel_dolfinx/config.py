@@ -1,0 +1,98 @@
+"""Every number that defines a packing simulation, validated before any mesh is built.
+
+Contact parameters are tied to the dry surface spacing ``h`` so one number sets the resolution:
+``R = contact_range · h``, ``rc = cutoff · R``, ``V0 = contact_strength · NkT · h²`` (an energy
+per unit thickness: NkT is an energy per dry area). With ``V0 ∝ h²`` the force per unit length
+of a facet at a given gap does not depend on ``h``.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+from dataclasses import dataclass
+
+import numpy as np
+
+from .contact import ContactLaw
+from .monolith import free_swelling_ratio, validate_material
+
+__all__ = ["PackingConfig"]
+
+
+@dataclass(frozen=True)
+class PackingConfig:
+    """Every number that defines a packing simulation (units: NkT = 1, small dry radius 1)."""
+
+    n: int = 4  # particles per side, N = n²
+    seed: int = 1
+    n_omega: float = 1 / 133
+    chi: float = 0.0
+    ratio: float = 1.4  # dry radius ratio large/small
+    surface_spacing: float = 0.1  # dry surface node spacing h
+    interior_spacing: float | None = None  # default: geometry's graded choice
+    degree: int = 1  # P1 or P2 displacement
+    contact_range: float = 6.0  # R / h
+    contact_strength: float = 1.0  # V0 / (NkT h²)
+    contact_exponent: float = 12.0  # a
+    cutoff: float = 1.5  # rc / R
+    clearance: float = 3.0  # initial gap between swollen grid neighbours, in units of rc
+    jitter: float = 0.25  # random site displacement, in units of rc (breaks grid symmetry)
+    atol: float = 1e-9  # ‖∇E‖₂ accepted as equilibrium
+
+    def __post_init__(self):
+        self.validate()
+
+    # -- derived ---------------------------------------------------------------------------
+    @property
+    def j0(self) -> float:
+        return free_swelling_ratio(self.n_omega, self.chi)
+
+    @property
+    def contact_law(self) -> ContactLaw:
+        h = self.surface_spacing
+        R = self.contact_range * h
+        return ContactLaw(
+            V0=self.contact_strength * h * h, R=R, a=self.contact_exponent, rc=self.cutoff * R
+        )
+
+    def as_dict(self) -> dict:
+        return dataclasses.asdict(self)
+
+    def validate(self) -> None:
+        """Clear errors naming the parameter, before any mesh is built."""
+        if int(self.n) != self.n or self.n < 2:
+            raise ValueError(f"n must be an integer >= 2, got {self.n!r}")
+        validate_material(self.n_omega, self.chi, 2)
+        if self.degree not in (1, 2):
+            raise ValueError(f"degree must be 1 or 2, got {self.degree!r}")
+        if not self.surface_spacing > 0:
+            raise ValueError(f"surface_spacing must be > 0, got {self.surface_spacing!r}")
+        for name in ("contact_range", "contact_strength", "contact_exponent", "clearance"):
+            if not getattr(self, name) > 0:
+                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+        if not self.cutoff > 1.0:
+            raise ValueError(f"cutoff (rc/R) must be > 1, got {self.cutoff!r}")
+        if not 0 <= self.jitter <= 0.25 * self.clearance:
+            raise ValueError(
+                f"jitter must lie in [0, clearance/4] = [0, {0.25 * self.clearance}], "
+                f"got {self.jitter!r}"
+            )
+        if not self.atol > 0:
+            raise ValueError(f"atol must be > 0, got {self.atol!r}")
+        stretch = np.sqrt(self.j0)
+        h, R = self.surface_spacing, self.contact_range * self.surface_spacing
+        rc = self.cutoff * R
+        # nodes of one surface must not slip between the swollen nodes of another
+        if R <= stretch * h:
+            raise ValueError(
+                f"contact_range R/h = {self.contact_range} is too short: R = {R:.3g} must exceed "
+                f"the swollen surface spacing sqrt(J0)·h = {stretch * h:.3g}"
+            )
+        # the skin (≈ R) must stay a small part of the smallest swollen particle
+        if rc > 0.5 * stretch:
+            raise ValueError(
+                f"mesh too coarse for the contact range: surface_spacing h = {h:g} gives a "
+                f"contact cut-off rc = {rc:.3g} > half the swollen small radius "
+                f"({0.5 * stretch:.3g}); use surface_spacing <= "
+                f"{0.5 * stretch / (self.cutoff * self.contact_range):.3g}"
+            )
