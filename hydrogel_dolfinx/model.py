@@ -24,7 +24,7 @@ from .geometry import build_packing_mesh, mesh_statistics
 from .material import deformation_gradient, flory_rehner_energy
 from .measure import StateProbe
 from .monolith import osmotic_pressure
-from .packing import Packing, bidisperse_grid
+from .packing import Packing, bidisperse_grid, check_separated
 from .solver import Equilibrium, SolveResult
 
 __all__ = ["PackingConfig", "PackingModel"]
@@ -47,6 +47,8 @@ class PackingModel:
                 clearance=config.clearance * law.rc,
                 jitter=config.jitter * law.rc,
             )
+        # swollen disks must not overlap (a gap below the contact cut-off is allowed)
+        check_separated(packing.centers, packing.swollen_radii, packing.box, min_gap=0.0)
         self.packing = packing
         self.mesh_data = build_packing_mesh(
             self.packing,

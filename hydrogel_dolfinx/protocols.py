@@ -149,7 +149,7 @@ def compress(
             bar.set_postfix(phi=f"{row['phi']:.3f}", step=row["step"])
             bar.refresh()
 
-    def accept(result, negative, iterations, wall):
+    def accept(result, negative, iterations, wall, next_delta):
         row = {"step": len(rows)}
         row.update(model.measure())
         row.update(
@@ -162,7 +162,8 @@ def compress(
         )
         rows.append(row)
         X, u = model.gather_state()
-        run.save(X, u, model.box, rows, {"delta": delta})
+        # the checkpoint holds the controller as the next step will use it
+        run.save(X, u, model.box, rows, {"delta": next_delta})
         advance_bar(row)
         say(_format_row(row))
         return row
@@ -179,7 +180,7 @@ def compress(
         result, negative, iterations = _relax(model, control.saddle_retries)
         if not result.converged:
             raise RuntimeError(f"first state past jamming did not converge: {result}")
-        accept(result, negative, iterations, time.perf_counter() - t0)
+        accept(result, negative, iterations, time.perf_counter() - t0, delta)
     else:
         advance_bar(rows[-1])
 
@@ -207,9 +208,11 @@ def compress(
                 status = "failed: step below min_step"
                 break
             continue
-        accept(result, negative, iterations, time.perf_counter() - t0)
+        next_delta = delta
         if iterations <= control.easy_iterations:
-            delta = min(1.5 * delta, control.max_step)
+            next_delta = min(1.5 * delta, control.max_step)
+        accept(result, negative, iterations, time.perf_counter() - t0, next_delta)
+        delta = next_delta
     if bar is not None:
         bar.close()
     run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))

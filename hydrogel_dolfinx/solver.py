@@ -416,6 +416,7 @@ class Equilibrium:
         t0 = time.perf_counter()
         self.shifts = []
         self.negative_curvature_seen = 0
+        self._last_correction = 0.0  # no state carried between solves: runs can resume
         self._A = self.create_matrix()
         self.u.x.petsc_vec.copy(self._x)
         self._set_state(self._x)

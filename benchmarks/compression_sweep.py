@@ -1,0 +1,128 @@
+"""Compression sweeps over N, NΩ and seeds: Π(φ) against the monolith, cost and stability.
+
+Each run is one ``hydrogel-dolfinx compress`` process (resumable: an interrupted sweep
+continues where it stopped). The summary is written to ``OUT/summary.md`` and
+``OUT/summary.csv`` and the figure to ``OUT/pressure_phi.png``.
+
+    python benchmarks/compression_sweep.py --n 4,6 --n-omega 1/20,1/133,1/754 --seeds 1,2,3 \\
+        --target-pressure 10 --out results/sweep --workers 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import csv
+import json
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+from hydrogel_dolfinx.cli import parse_fraction
+from hydrogel_dolfinx.plots import pressure_phi_figure
+
+
+def run_dir(out: Path, n: int, n_omega: str, seed: int) -> Path:
+    return out / f"n{n}_nomega{n_omega.replace('/', '_')}_seed{seed}"
+
+
+def launch(out: Path, n: int, n_omega: str, seed: int, target: float, extra: list[str]) -> dict:
+    path = run_dir(out, n, n_omega, seed)
+    status = None
+    if (path / "run.json").exists():
+        status = json.loads((path / "run.json").read_text()).get("status")
+    if status != "completed":
+        cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", str(n),
+               "--seed", str(seed), "--n-omega", n_omega, "--target-pressure", str(target),
+               "--out", str(path), "--quiet", "--no-progress", *extra]
+        if (path / "run.json").exists():
+            cmd.append("--resume")
+        log = path.parent / f"{path.name}.log"
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(log, "a") as f:
+            subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, check=False)
+    return summarise(path, n, n_omega, seed)
+
+
+def summarise(path: Path, n: int, n_omega: str, seed: int) -> dict:
+    info = json.loads((path / "run.json").read_text()) if (path / "run.json").exists() else {}
+    rows = []
+    if (path / "compression.csv").exists():
+        with open(path / "compression.csv") as f:
+            rows = list(csv.DictReader(f))
+    P = np.array([float(r["pressure"]) for r in rows])
+    Pm = np.array([float(r["pressure_monolith"]) for r in rows])
+    its = np.array([int(r["snes_iterations"]) for r in rows])
+    neg = np.array([int(r["negative_eigenvalues"]) for r in rows])
+    sel = P >= 0.5
+    dev = np.abs(P[sel] / Pm[sel] - 1.0) if sel.any() else np.array([np.nan])
+    last = rows[-1] if rows else {}
+    return {
+        "N": n * n, "n_omega": n_omega, "seed": seed,
+        "status": info.get("status", "missing"),
+        "steps": len(rows),
+        "phi_final": float(last.get("phi", "nan")),
+        "pressure_final": float(last.get("pressure", "nan")),
+        "max_rel_dev_pressure_ge_0.5": float(np.max(dev)),
+        "mean_rel_dev_pressure_ge_0.5": float(np.mean(dev)),
+        "snes_its_mean": float(its[1:].mean()) if its.size > 1 else float("nan"),
+        "snes_its_max": int(its.max()) if its.size else -1,
+        "negative_eigenvalues_max": int(neg.max()) if neg.size else -1,
+        "skin_fraction_final": float(last.get("skin_fraction", "nan")),
+        "wall_s": float(info.get("wall_s", np.nan)),
+        "path": str(path),
+        "_phi": [float(r["phi"]) for r in rows], "_pressure": P.tolist(),
+    }
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--n", default="4,6")
+    p.add_argument("--n-omega", default="1/20,1/133,1/754")
+    p.add_argument("--seeds", default="1,2,3")
+    p.add_argument("--target-pressure", type=float, default=10.0)
+    p.add_argument("--out", type=Path, default=Path("results/sweep"))
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("extra", nargs="*", help="extra options passed to compress (after --)")
+    a = p.parse_args(argv)
+    jobs = [(int(n), no, int(s)) for n in a.n.split(",") for no in a.n_omega.split(",")
+            for s in a.seeds.split(",")]
+    t0 = time.perf_counter()
+    with ThreadPoolExecutor(a.workers) as pool:
+        results = list(pool.map(
+            lambda j: launch(a.out, *j, a.target_pressure, a.extra), jobs))
+    write_summary(a.out, results, time.perf_counter() - t0)
+    return 0 if all(r["status"] == "completed" for r in results) else 1
+
+
+def write_summary(out: Path, results: list[dict], wall: float) -> None:
+    keys = [k for k in results[0] if not k.startswith("_")]
+    with open(out / "summary.csv", "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=keys, extrasaction="ignore")
+        w.writeheader()
+        w.writerows(results)
+    cols = ["N", "n_omega", "seed", "status", "steps", "phi_final", "pressure_final",
+            "max_rel_dev_pressure_ge_0.5", "snes_its_mean", "snes_its_max",
+            "negative_eigenvalues_max", "skin_fraction_final", "wall_s"]
+    lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
+    for r in results:
+        cells = []
+        for c in cols:
+            v = r[c]
+            cells.append(f"{v:.4g}" if isinstance(v, float) else str(v))
+        lines.append("| " + " | ".join(cells) + " |")
+    lines.append(f"\nsweep wall time {wall:.0f} s")
+    (out / "summary.md").write_text("\n".join(lines) + "\n")
+    runs = [{"n_omega": parse_fraction(r["n_omega"]), "phi": r["_phi"],
+             "pressure": r["_pressure"], "label": f"N={r['N']} NΩ={r['n_omega']} s{r['seed']}"}
+            for r in results if r["_phi"]]
+    if runs:
+        pressure_phi_figure(out / "pressure_phi.png", runs)
+    print("\n".join(lines))
+
+
+if __name__ == "__main__":
+    sys.exit(main())

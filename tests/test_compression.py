@@ -1,0 +1,130 @@
+"""Compression protocol: Π(φ) against the monolith, resume after a kill, MPI, bad input."""
+
+import csv
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import dolfinx_solver  # noqa: F401
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.packing import Packing
+from hydrogel_dolfinx.protocols import CompressionControl, compress
+
+SMALL = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1)
+
+
+def _read(path):
+    with open(path) as f:
+        return list(csv.DictReader(f))
+
+
+def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
+    rows = compress(SMALL, CompressionControl(target_phi=1.6), tmp_path / "run",
+                    comm=MPI.COMM_SELF, progress=False)
+    phi = np.array([r["phi"] for r in rows])
+    rel = np.array([r["pressure"] / r["pressure_monolith"] - 1 for r in rows])
+    assert phi[-1] >= 1.6
+    # every accepted state: SNES converged at atol and no negative eigenvalue
+    assert all(r["snes_reason"] > 0 and r["residual_norm"] <= SMALL.atol for r in rows)
+    assert all(r["negative_eigenvalues"] == 0 for r in rows)
+    # the issue's requirement (the paper: agreement within a few per cent)
+    assert abs(np.interp(1.5, phi, rel)) < 0.05
+    # the table on disk is the returned one
+    disk = _read(tmp_path / "run" / "compression.csv")
+    assert len(disk) == len(rows)
+    assert float(disk[-1]["phi"]) == rows[-1]["phi"]
+
+
+def _cli(out, *extra):
+    return [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", "2", "--seed", "2",
+            "--n-omega", "1/20", "--target-phi", "1.35", "--out", str(out), "--quiet",
+            "--no-progress", *extra]
+
+
+def _checkpoint_rows(path: Path) -> int:
+    import json
+
+    if not path.exists():
+        return 0
+    try:
+        with np.load(path) as f:
+            return len(json.loads(str(f["rows"])))
+    except Exception:  # being replaced right now
+        return 0
+
+
+@pytest.mark.skipif(MPI.COMM_WORLD.size > 1, reason="spawns serial subprocesses")
+def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
+    env = dict(os.environ)
+    subprocess.run(_cli(tmp_path / "full"), check=True, env=env, capture_output=True)
+    proc = subprocess.Popen(_cli(tmp_path / "cut"), env=env, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while _checkpoint_rows(tmp_path / "cut" / "checkpoint.npz") < 3:
+        assert proc.poll() is None, "run ended before it could be interrupted"
+        assert time.time() < deadline
+        time.sleep(0.05)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    interrupted = _checkpoint_rows(tmp_path / "cut" / "checkpoint.npz")
+    # the same command without --resume refuses to overwrite the run
+    again = subprocess.run(_cli(tmp_path / "cut"), env=env, capture_output=True, text=True)
+    assert again.returncode == 2 and "--resume" in again.stderr
+    subprocess.run(_cli(tmp_path / "cut", "--resume"), check=True, env=env,
+                   capture_output=True)
+    full = _read(tmp_path / "full" / "compression.csv")
+    cut = _read(tmp_path / "cut" / "compression.csv")
+    assert 3 <= interrupted < len(full)
+    assert len(cut) == len(full)
+    for a, b in zip(full, cut, strict=True):
+        for key in a:
+            if key == "wall_s":
+                continue
+            assert a[key] == b[key], (key, a[key], b[key])  # bit-identical states
+
+
+@pytest.mark.parallel
+def test_parallel_compression_equals_serial(tmp_path_factory):
+    comm = MPI.COMM_WORLD
+    base = comm.bcast(str(tmp_path_factory.mktemp("par")) if comm.rank == 0 else None)
+    control = CompressionControl(target_phi=1.08)
+    par = compress(SMALL, control, Path(base) / "par", comm=comm, progress=False)
+    ser = compress(SMALL, control, tmp_path_factory.mktemp("ser") / "run",
+                   comm=MPI.COMM_SELF, progress=False)
+    assert len(par) == len(ser) >= 3
+    for a, b in zip(par, ser, strict=True):
+        for key in ("phi", "pressure", "sigma_xx", "sigma_yy", "energy_elastic",
+                    "energy_contact", "box_length"):
+            assert a[key] == pytest.approx(b[key], rel=1e-8, abs=1e-10), key
+        assert a["n_contacts"] == b["n_contacts"]
+
+
+def test_bad_input_is_rejected_before_any_work(tmp_path):
+    with pytest.raises(ValueError, match="n must"):
+        PackingConfig(n=1)
+    with pytest.raises(ValueError, match="n_omega"):
+        PackingConfig(n_omega=-1.0)
+    with pytest.raises(ValueError, match="mesh too coarse"):
+        PackingConfig(surface_spacing=0.3)
+    with pytest.raises(ValueError, match="contact_range"):
+        PackingConfig(n_omega=1 / 754, contact_range=2.0)
+    with pytest.raises(ValueError, match="target_phi"):
+        compress(SMALL, CompressionControl(target_phi=SMALL.j0), tmp_path / "a",
+                 comm=MPI.COMM_SELF, progress=False)
+    assert not (tmp_path / "a").exists()
+    with pytest.raises(ValueError, match="target_pressure"):
+        CompressionControl(target_pressure=-1.0)
+    overlapping = Packing(
+        centers=np.array([[5.0, 5.0], [7.0, 5.0]]), radii=np.array([1.0, 1.0]),
+        species=np.array([0, 0]), box=np.array([20.0, 20.0]), stretch=np.sqrt(SMALL.j0),
+    )
+    with pytest.raises(ValueError, match="overlapping particles"):
+        PackingModel(SMALL, MPI.COMM_SELF, packing=overlapping)
