@@ -169,6 +169,7 @@ class Equilibrium:
         self.polish_atol = max(polish_atol, atol)
         self.shift_factor = shift_factor
         self.shift_reference = shift_reference
+        self.zero_mode_shift = 1e-8
         self.max_it = max_it
         self.tau = tau
         self.monitor = monitor
@@ -272,11 +273,12 @@ class Equilibrium:
         A = self.create_matrix() if A is None else A
         A.zeroEntries()
         fem_petsc.assemble_matrix(A, self._J, self.bcs, diag=1.0)
+        # a flush, not a final assembly: a final one would squeeze out the preallocated
+        # contact couplings before the items fill them, and every one would then malloc
+        A.assemble(PETSc.Mat.AssemblyType.FLUSH)
+        for item in self.items:
+            item.add_jacobian(A)
         A.assemble()
-        if self.items:
-            for item in self.items:
-                item.add_jacobian(A)
-            A.assemble()
         return A
 
     # -- SNES callbacks -----------------------------------------------------------------------
@@ -293,14 +295,18 @@ class Equilibrium:
         self.assemble_hessian(A)
         fnorm = snes.getFunctionNorm()
         shift = self.shift_factor * fnorm * min(1.0, fnorm / self.shift_reference)
+        # a floor far below any physical stiffness lifts the numerically zero rigid modes
+        # (rattlers, global translation), so that round-off in them is not taken for
+        # negative curvature; the same floor defines "negative" in :meth:`inertia` users
+        shift = max(shift, self.zero_mode_shift)
         if shift > 0:
             self._add_shift(A, shift)
         self.shifts.append(shift)
         if self._phase != 1:
             return  # the polish is plain Newton: it converges to the nearby stationary point
         # factorise here to read the inertia (SNES's own solve reuses this factorisation).
-        # If H + λM is indefinite, find (by ×10 search, then geometric bisection) an extra
-        # shift just large enough to make it definite: the step is then a descent direction
+        # If H + λM is indefinite, find (by ×10 search, then one geometric bisection) an
+        # extra shift just large enough to make it definite: the step is then a descent direction
         # for the line search, and along an unstable mode it is long — too large a shift
         # would only crawl away from a saddle.
         ksp = snes.getKSP()
@@ -321,10 +327,11 @@ class Equilibrium:
             diag_scale = A.getDiagonal().norm(PETSc.NormType.INFINITY) / max(
                 self._mass.norm(PETSc.NormType.INFINITY), 1e-300
             )
-            lo, hi = 0.0, max(self._last_correction / 10.0, 1e-8 * diag_scale)
+            # warm start from the previous correction: usually one factorisation suffices
+            lo, hi = 0.0, max(self._last_correction, 1e-8 * diag_scale)
             while negatives(hi)[0] > 0:
                 lo, hi = hi, 10.0 * hi
-            for _ in range(3 if lo > 0 else 0):
+            for _ in range(1 if lo > 0 else 0):
                 mid = np.sqrt(lo * hi)
                 if negatives(mid)[0] > 0:
                     lo = mid
