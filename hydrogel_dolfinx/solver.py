@@ -327,8 +327,8 @@ class Equilibrium:
             diag_scale = A.getDiagonal().norm(PETSc.NormType.INFINITY) / max(
                 self._mass.norm(PETSc.NormType.INFINITY), 1e-300
             )
-            # warm start from the previous correction: usually one factorisation suffices
-            lo, hi = 0.0, max(self._last_correction, 1e-8 * diag_scale)
+            # warm start below the previous correction, so it can also shrink again
+            lo, hi = 0.0, max(0.25 * self._last_correction, 1e-8 * diag_scale)
             while negatives(hi)[0] > 0:
                 lo, hi = hi, 10.0 * hi
             for _ in range(1 if lo > 0 else 0):
