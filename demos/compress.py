@@ -15,9 +15,11 @@
 # Run it with `python demos/compress.py` or `mpiexec -n 2 python demos/compress.py`.
 
 # +
+# isort: off
+import hydrogel_dolfinx  # noqa: F401  (first: loads the DOLFINx wheel, if installed)
+# isort: on
 import os
 
-import dolfinx_solver  # noqa: F401
 from mpi4py import MPI
 
 from hydrogel_dolfinx.config import PackingConfig

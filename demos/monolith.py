@@ -24,11 +24,13 @@
 # is printed with 13 significant digits so serial and parallel output can be compared by `diff`.
 
 # +
+# isort: off
+import hydrogel_dolfinx  # noqa: F401  (first: loads the DOLFINx wheel, if installed)
+# isort: on
 import os
 from collections.abc import Sequence
 from pathlib import Path
 
-import dolfinx_solver  # noqa: F401  (must precede any dolfinx / petsc4py import)
 import numpy as np
 from mpi4py import MPI
 

@@ -12,7 +12,6 @@ The exact solution is the affine map, so the FE stress must reproduce the monoli
 
 from __future__ import annotations
 
-import dolfinx_solver  # noqa: F401
 import numpy as np
 import ufl
 from dolfinx import fem, mesh

@@ -14,7 +14,6 @@ moved more than skin/2 or the box changed.
 
 from __future__ import annotations
 
-import dolfinx_solver  # noqa: F401
 import numpy as np
 import scipy.sparse as sp
 from dolfinx import fem

@@ -27,9 +27,6 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
-import dolfinx_solver  # noqa: F401  (must precede dolfinx / petsc4py)
-
-# isort: split
 import basix
 import dolfinx.io.gmsh
 import gmsh

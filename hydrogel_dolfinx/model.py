@@ -11,7 +11,6 @@ their own, so the command line can validate them without importing DOLFINx.
 
 from __future__ import annotations
 
-import dolfinx_solver  # noqa: F401
 import numpy as np
 import ufl
 from dolfinx import fem

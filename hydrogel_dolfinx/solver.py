@@ -34,7 +34,6 @@ from collections.abc import Sequence
 from dataclasses import dataclass, field
 from typing import Protocol
 
-import dolfinx_solver  # noqa: F401  (loads the PETSc/MPI of the wheel before petsc4py)
 import numpy as np
 import ufl
 from dolfinx import fem

@@ -12,11 +12,13 @@ species, box, stretch), so tests can rebuild and compare without re-deriving the
 
 from __future__ import annotations
 
+# isort: off
+import hydrogel_dolfinx  # noqa: F401  (first: loads the DOLFINx wheel, if installed)
+# isort: on
 import json
 from pathlib import Path
 from typing import Any
 
-import dolfinx_solver  # noqa: F401  (must precede dolfinx / petsc4py)
 import gmsh
 from mpi4py import MPI
 

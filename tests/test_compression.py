@@ -8,7 +8,6 @@ import sys
 import time
 from pathlib import Path
 
-import dolfinx_solver  # noqa: F401
 import numpy as np
 import pytest
 from mpi4py import MPI

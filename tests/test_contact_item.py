@@ -1,6 +1,5 @@
 """The contact item inside the FE system: Taylor tests through the dofs, MPI, symmetry."""
 
-import dolfinx_solver  # noqa: F401
 import numpy as np
 import pytest
 from mpi4py import MPI

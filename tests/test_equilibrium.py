@@ -1,6 +1,5 @@
 """Flory–Rehner equilibrium with SNES: free swelling, Taylor tests, domain errors."""
 
-import dolfinx_solver  # noqa: F401
 import gmsh
 import numpy as np
 import pytest

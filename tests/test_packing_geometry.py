@@ -9,9 +9,6 @@ import json
 import math
 from pathlib import Path
 
-import dolfinx_solver  # noqa: F401  (must precede dolfinx / petsc4py)
-
-# isort: split
 import dolfinx.fem
 import dolfinx.mesh
 import gmsh
