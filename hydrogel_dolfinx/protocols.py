@@ -139,8 +139,10 @@ def compress(
 
         total = control.target_pressure if control.target_pressure else control.target_phi
         unit = "NkT" if control.target_pressure else "φ"
-        bar = tqdm(total=total, unit=unit, desc="compress", leave=True,
-                   bar_format="{l_bar}{bar}| {n:.3g}/{total:.3g} {unit} [{elapsed}<{remaining}]")
+        # Π and φ grow unevenly (nothing happens until jamming), so no time estimate
+        bar = tqdm(total=total, unit=unit, desc="compress", leave=True, dynamic_ncols=True,
+                   bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3g}/{total:.3g} "
+                              "{unit} [{elapsed}] {postfix}")
 
     def advance_bar(row):
         if bar is not None:
