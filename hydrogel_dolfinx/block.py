@@ -22,7 +22,7 @@ from .measure import Measurement, StateProbe
 from .monolith import free_swelling_ratio, j_from_phi, validate_material
 from .solver import Equilibrium, SolveResult
 
-__all__ = ["distorted_unit_square", "solve_block"]
+__all__ = ["Block", "distorted_unit_square", "solve_block"]
 
 
 def distorted_unit_square(comm: MPI.Comm, n: int, amplitude: float = 0.2) -> mesh.Mesh:
@@ -43,6 +43,55 @@ def distorted_unit_square(comm: MPI.Comm, n: int, amplitude: float = 0.2) -> mes
     return msh
 
 
+class Block:
+    """The homogeneous block at volume fraction φ, equilibrated on construction.
+
+    :meth:`strain` applies the axial shear ``x → diag(1 + e, 1 − e) x`` to the equilibrium
+    state *and* to the boundary data, :meth:`reset` returns to it — the interface
+    :mod:`hydrogel_dolfinx.analysis` uses to measure the shear modulus.
+    """
+
+    def __init__(self, n_omega: float, phi: float, *, chi: float = 0.0, n: int = 6,
+                 degree: int = 1, comm: MPI.Comm = MPI.COMM_WORLD, atol: float = 1e-11):
+        validate_material(n_omega, chi, 2)
+        J = float(j_from_phi(phi, n_omega, chi))  # validates φ ∈ (0, J0)
+        lam = np.sqrt(J)
+        msh = distorted_unit_square(comm, n)
+        V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
+        self.u = fem.Function(V, name="u")
+        self.g = fem.Function(V)
+        self.g.interpolate(lambda x: (lam - 1.0) * x[:2])
+        msh.topology.create_connectivity(1, 2)
+        facets = mesh.exterior_facet_indices(msh.topology)
+        self.bc = fem.dirichletbc(self.g, fem.locate_dofs_topological(V, 1, facets))
+        # start with the interior off the exact solution, by less than the distance to J = 1
+        self.u.interpolate(
+            lambda x: (lam - 1.0) * (x[:2] + 0.25 * np.sin(np.pi * x[0]) * np.sin(np.pi * x[1]))
+        )
+        self.bc.set(self.u.x.array)
+        energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * ufl.dx
+        self.solver = Equilibrium(self.u, energy, bcs=[self.bc], atol=atol)
+        self.result = self.solver.solve().raise_if_failed()
+        self.probe = StateProbe(self.u, n_omega, chi, free_swelling_ratio(n_omega, chi))
+        self.X = V.tabulate_dof_coordinates()[:, :2].copy()
+        self._u0 = self.u.x.array.copy()
+        self._g0 = self.g.x.array.copy()
+
+    def measure(self) -> Measurement:
+        return self.probe.measure()
+
+    def strain(self, e: float) -> None:
+        G = np.array([1.0 + e, 1.0 - e])
+        for f, ref in ((self.u, self._u0), (self.g, self._g0)):
+            x = self.X + ref.reshape(-1, 2)
+            f.x.array[:] = (x * G - self.X).ravel()
+            f.x.scatter_forward()
+        self.solver.refresh()
+
+    def reset(self) -> None:
+        self.strain(0.0)
+
+
 def solve_block(
     n_omega: float,
     phi: float,
@@ -55,28 +104,9 @@ def solve_block(
     atol: float = 1e-11,
 ) -> tuple[Measurement, SolveResult]:
     """Equilibrium of the block at volume fraction φ and axial shear ε; returns its stress."""
-    validate_material(n_omega, chi, 2)
-    J = float(j_from_phi(phi, n_omega, chi))  # validates φ ∈ (0, J0)
-    lam = np.sqrt(J)
-    Fb = lam * np.diag([1.0 + shear, 1.0 - shear])
-    msh = distorted_unit_square(comm, n)
-    V = fem.functionspace(msh, ("Lagrange", degree, (2,)))
-    u = fem.Function(V, name="u")
-
-    def affine(x):
-        return (Fb - np.eye(2)) @ x[:2]
-
-    msh.topology.create_connectivity(1, 2)
-    facets = mesh.exterior_facet_indices(msh.topology)
-    g = fem.Function(V)
-    g.interpolate(affine)
-    bc = fem.dirichletbc(g, fem.locate_dofs_topological(V, 1, facets))
-    # start with the interior off the exact solution, by less than the distance to J = 1
-    u.interpolate(
-        lambda x: (lam - 1.0) * (x[:2] + 0.25 * np.sin(np.pi * x[0]) * np.sin(np.pi * x[1]))
-    )
-    bc.set(u.x.array)
-    energy = flory_rehner_energy(deformation_gradient(u), n_omega, chi) * ufl.dx
-    result = Equilibrium(u, energy, bcs=[bc], atol=atol).solve().raise_if_failed()
-    j0 = free_swelling_ratio(n_omega, chi)
-    return StateProbe(u, n_omega, chi, j0).measure(), result
+    block = Block(n_omega, phi, chi=chi, n=n, degree=degree, comm=comm, atol=atol)
+    if shear == 0.0:
+        return block.measure(), block.result
+    block.strain(shear)
+    result = block.solver.solve().raise_if_failed()
+    return block.measure(), result

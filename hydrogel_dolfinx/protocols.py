@@ -22,6 +22,7 @@ import numpy as np
 from mpi4py import MPI
 
 from .config import PackingConfig
+from .analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
 from .io import RunDirectory
 from .jamming import jam_disks
 from .model import PackingModel
@@ -42,6 +43,8 @@ class CompressionControl:
     max_steps: int = 2000
     saddle_retries: int = 5
     jamming_overlap: float = 1e-2  # mean disk overlap (of σ) where the FE stage starts
+    shear_eps: float | None = 1e-4  # strain of the μ step (None: no shear modulus)
+    shear_min_pressure: float = 0.01  # μ is measured at states above this Π (jammed)
 
     def __post_init__(self):
         if self.target_pressure is None and self.target_phi is None:
@@ -162,6 +165,7 @@ def compress(
             step_delta=delta,
             wall_s=wall,
         )
+        row.update(_shear_columns(model, row, control))
         rows.append(row)
         X, u = model.gather_state()
         # the checkpoint holds the controller as the next step will use it
@@ -223,6 +227,20 @@ def compress(
     return rows
 
 
+def _shear_columns(model: PackingModel, row: dict, control: CompressionControl) -> dict:
+    """μ by both routes on a copy of the state (the state itself is left unchanged)."""
+    nan = float("nan")
+    if control.shear_eps is None or row["pressure"] < control.shear_min_pressure:
+        return {"mu_step": nan, "mu_linear": nan, "shear_wall_s": 0.0,
+                "shear_stress": 0.5 * (row["sigma_xx"] - row["sigma_yy"])}
+    t0 = time.perf_counter()
+    target = PackingStrain(model)
+    linear = shear_modulus_linear(target)
+    step = shear_modulus_step(target, control.shear_eps)
+    return {"mu_step": step.mu, "mu_linear": linear.mu, "shear_stress": linear.shear_stress,
+            "shear_wall_s": time.perf_counter() - t0}
+
+
 def _pressure_cap(rows: list[dict], control: CompressionControl) -> float:
     """Largest δ keeping ΔΠ ≤ max_pressure_step and Π ≤ target, by linear extrapolation."""
     if len(rows) < 2:
@@ -244,6 +262,7 @@ def _format_row(row: dict) -> str:
     return (
         f"step {row['step']:4d}  φ = {row['phi']:.4f}  Π = {row['pressure']:.4f} "
         f"(monolith {row['pressure_monolith']:.4f})  contacts {row['n_contacts']:3d}  "
+        f"μ {row['mu_step']:.4f}/{row['mu_linear']:.4f}  "
         f"SNES {row['snes_iterations']:3d}  neg {row['negative_eigenvalues']}  "
         f"{row['wall_s']:.2f} s"
     )

@@ -1,0 +1,128 @@
+"""Tangent shear modulus of an equilibrium state, by a strain step and by linear response.
+
+The axial shear ``x → (1 + ε) x, y → (1 − ε) y`` is applied to every node and to the cell
+(or the boundary data); with the network shear stress ``σ_s = (σ̄xx − σ̄yy)/2``
+
+    μ = dσ_s / (2 dε)
+
+so that the monolith gives μ = 1 exactly (2D).
+
+* **Strain step** (the paper's route): apply ε, re-equilibrate, ``μ = Δσ_s/(2ε)``.
+* **Linear response**: no re-equilibration. Along the affine path the residual changes by
+  ``b = dR/dε`` (central difference of the residual, *not* of a solution); the non-affine
+  response ``w`` solves ``H w = −b`` with the equilibrium Hessian ``H`` (one factorisation),
+  and ``μ`` is the derivative of σ_s along ``affine(ε) + ε w`` (central difference again).
+  Both differences are taken at ``h = 1e-6``, where their truncation error (O(h²)) and
+  round-off (O(ε_mach/h)) are both far below 1e-6 relative.
+
+Both leave the state as they found it: compression can continue from the unsheared state.
+The object measured needs ``solver`` (an :class:`~hydrogel_dolfinx.solver.Equilibrium`),
+``measure()`` (with ``shear_stress``), ``strain(e)`` and ``reset()``; :class:`PackingStrain`
+adapts a :class:`~hydrogel_dolfinx.model.PackingModel`, :class:`~hydrogel_dolfinx.block.Block`
+has them itself.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from petsc4py import PETSc
+
+__all__ = ["PackingStrain", "ShearResult", "shear_modulus_linear", "shear_modulus_step"]
+
+
+@dataclass(frozen=True)
+class ShearResult:
+    mu: float
+    shear_stress: float  # σ_s of the unsheared state (residual shear stress)
+    iterations: int = 0  # SNES iterations of the re-equilibration (step route)
+
+
+class PackingStrain:
+    """``strain(e)``/``reset()`` for a packing: nodes and cell mapped from the state held at
+    construction."""
+
+    def __init__(self, model):
+        self.model = model
+        self.solver = model.solver
+        self._u0, self._box0 = model.get_state()
+
+    def measure(self):
+        return self.model.probe.measure()
+
+    def strain(self, e: float) -> None:
+        self.model.set_state(self._u0, self._box0)
+        if e != 0.0:
+            self.model.deform_affine([1.0 + e, 1.0 - e])
+
+    def reset(self) -> None:
+        self.model.set_state(self._u0, self._box0)
+
+
+def shear_modulus_step(target, eps: float = 1e-4) -> ShearResult:
+    """μ = Δσ_s/(2ε) after re-equilibrating at strain ε."""
+    if not eps > 0:
+        raise ValueError(f"eps must be > 0, got {eps}")
+    target.reset()
+    s0 = target.measure().shear_stress
+    try:
+        target.strain(eps)
+        result = target.solver.solve()
+        if not result.converged:
+            raise RuntimeError(
+                f"sheared state did not converge (SNES reason {result.reason}); "
+                "no modulus is reported"
+            )
+        s1 = target.measure().shear_stress
+    finally:
+        target.reset()
+    return ShearResult(mu=(s1 - s0) / (2.0 * eps), shear_stress=s0,
+                       iterations=result.iterations)
+
+
+def _residual_copy(solver) -> PETSc.Vec:
+    return solver.assemble_residual().copy()
+
+
+def shear_modulus_linear(target, h: float = 1e-6, zero_mode_shift: float = 1e-8) -> ShearResult:
+    """μ from one solve with the equilibrium Hessian (see the module docstring)."""
+    solver = target.solver
+    target.reset()
+    s0 = target.measure().shear_stress
+    H = solver.assemble_hessian()
+    if zero_mode_shift > 0:  # rattlers and the global translation: keep H invertible
+        solver._add_shift(H, zero_mode_shift)
+    try:
+        target.strain(+h)
+        r_plus = _residual_copy(solver)
+        target.strain(-h)
+        r_minus = _residual_copy(solver)
+        b = r_plus
+        b.axpy(-1.0, r_minus)
+        b.scale(-1.0 / (2.0 * h))  # −dR/dε
+        w = b.duplicate()
+        ksp = PETSc.KSP().create(solver.comm)
+        ksp.setOperators(H, H)
+        ksp.setType("preonly")
+        pc = ksp.getPC()
+        pc.setType("cholesky")
+        pc.setFactorSolverType("mumps")
+        ksp.solve(b, w)
+        ksp.destroy()
+        stresses = []
+        for e in (+h, -h):
+            target.strain(e)
+            u = solver.u
+            n_own = w.getLocalSize()
+            u.x.array[:n_own] += e * w.array_r
+            u.x.scatter_forward()
+            solver.refresh()
+            stresses.append(target.measure().shear_stress)
+    finally:
+        H.destroy()
+        target.reset()
+    mu = (stresses[0] - stresses[1]) / (4.0 * h)
+    if not np.isfinite(mu):
+        raise RuntimeError("linear-response modulus is not finite")
+    return ShearResult(mu=mu, shear_stress=s0)

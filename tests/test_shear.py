@@ -1,0 +1,65 @@
+"""Shear modulus by strain step and by linear response: monolith, agreement, linearity,
+objectivity."""
+
+import numpy as np
+import pytest
+from mpi4py import MPI
+
+from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+from hydrogel_dolfinx.block import Block
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.protocols import CompressionControl, compress
+
+
+@pytest.mark.parallel
+@pytest.mark.parametrize("phi", [1.2, 2.5])
+def test_block_shear_modulus_is_one_by_both_routes(phi):
+    block = Block(1 / 20, phi, comm=MPI.COMM_WORLD)
+    # the step route has the exact O(ε²) error μ = 1/(1 − ε²) of the neo-Hookean part
+    assert abs(shear_modulus_step(block, 1e-4).mu - 1.0) < 1e-6
+    assert abs(shear_modulus_linear(block).mu - 1.0) < 1e-6
+    # the state is left as found
+    assert abs(block.measure().shear_stress) < 1e-10
+
+
+@pytest.fixture(scope="module")
+def jammed(tmp_path_factory):
+    config = PackingConfig(n=2, seed=2, n_omega=1 / 20)
+    out = tmp_path_factory.mktemp("shear") / "run"
+    compress(config, CompressionControl(target_pressure=2.0, shear_eps=None), out,
+             comm=MPI.COMM_SELF, progress=False)
+    model = PackingModel(config, MPI.COMM_SELF)
+    data = np.load(out / "checkpoint.npz")
+    model.scatter_state(data["X"], data["u"], data["box"])
+    return model
+
+
+def test_packing_routes_agree_and_step_is_linear(jammed):
+    target = PackingStrain(jammed)
+    mu_lin = shear_modulus_linear(target).mu
+    assert 0.0 < mu_lin < 1.0  # below the monolith (facet slip), above zero (jammed)
+    for eps in (1e-5, 1e-4, 1e-3):
+        mu = shear_modulus_step(target, eps).mu
+        # the step route differs from the tangent by O(ε) (the response is smooth but not
+        # exactly linear); 5ε bounds it with margin, 1e-6 is the solver tolerance's share
+        assert abs(mu / mu_lin - 1.0) < 5 * eps + 1e-6, (eps, mu, mu_lin)
+    # measuring did not move the state
+    assert jammed.solver.assemble_residual().norm() <= jammed.config.atol
+
+
+def test_rotated_packing_gives_same_modulus(jammed):
+    """Rotating the equilibrium by 90° (a square cell maps onto itself) is again an
+    equilibrium (W is objective, the contact depends on distances), so μ must not change."""
+    target = PackingStrain(jammed)
+    mu = shear_modulus_linear(target).mu
+    u0, box = jammed.get_state()
+    x = jammed.positions()
+    rotated = np.column_stack([x[:, 1], -x[:, 0]])
+    jammed.set_state((rotated - jammed.X).ravel(), box[::-1])
+    try:
+        assert jammed.solver.assemble_residual().norm() < 10 * jammed.config.atol
+        mu_rot = shear_modulus_linear(PackingStrain(jammed)).mu
+    finally:
+        jammed.set_state(u0, box)
+    assert mu_rot == pytest.approx(mu, rel=1e-6)
