@@ -13,7 +13,6 @@ from __future__ import annotations
 import argparse
 import csv
 import json
-import subprocess
 import sys
 import time
 from concurrent.futures import ThreadPoolExecutor
@@ -22,29 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from hydrogel_dolfinx.cli import parse_fraction
+from hydrogel_dolfinx.ensemble import launch
 from hydrogel_dolfinx.plots import pressure_phi_figure
-
-
-def run_dir(out: Path, n: int, n_omega: str, seed: int) -> Path:
-    return out / f"n{n}_nomega{n_omega.replace('/', '_')}_seed{seed}"
-
-
-def launch(out: Path, n: int, n_omega: str, seed: int, target: float, extra: list[str]) -> dict:
-    path = run_dir(out, n, n_omega, seed)
-    status = None
-    if (path / "run.json").exists():
-        status = json.loads((path / "run.json").read_text()).get("status")
-    if status != "completed":
-        cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", str(n),
-               "--seed", str(seed), "--n-omega", n_omega, "--target-pressure", str(target),
-               "--out", str(path), "--quiet", "--no-progress", *extra]
-        if (path / "run.json").exists():
-            cmd.append("--resume")
-        log = path.parent / f"{path.name}.log"
-        path.parent.mkdir(parents=True, exist_ok=True)
-        with open(log, "a") as f:
-            subprocess.run(cmd, stdout=f, stderr=subprocess.STDOUT, check=False)
-    return summarise(path, n, n_omega, seed)
 
 
 def summarise(path: Path, n: int, n_omega: str, seed: int) -> dict:
@@ -93,7 +71,7 @@ def main(argv=None) -> int:
     t0 = time.perf_counter()
     with ThreadPoolExecutor(a.workers) as pool:
         results = list(pool.map(
-            lambda j: launch(a.out, *j, a.target_pressure, a.extra), jobs))
+            lambda j: summarise(launch(a.out, *j, a.target_pressure, a.extra), *j), jobs))
     write_summary(a.out, results, time.perf_counter() - t0)
     return 0 if all(r["status"] == "completed" for r in results) else 1
 

@@ -285,12 +285,88 @@ def _print_pressure_table(rows: list[dict]) -> None:
               f"{rel:>11.2%} {r['n_contacts']:>8d}")
 
 
+# --------------------------------------------------------------------------- ensemble
+
+
+def _parse_seeds(text: str) -> list[int]:
+    """``1-5`` or ``1,3,7``."""
+    try:
+        if "-" in text:
+            lo, hi = (int(v) for v in text.split("-", 1))
+            return list(range(lo, hi + 1))
+        return [int(v) for v in text.split(",") if v.strip()]
+    except ValueError:
+        raise UsageError(f"--seeds: expected a range a-b or a list a,b,c, got {text!r}") from None
+
+
+def _add_ensemble(subparsers: argparse._SubParsersAction) -> None:
+    parser = subparsers.add_parser(
+        "ensemble",
+        help="compression runs over seeds and NΩ; μ(Π) binned, the paper's main figure",
+        description=(
+            "Runs one compression per (NΩ, seed) — one process each, resumable — with μ measured "
+            "at every jammed state, then writes ensemble.csv (mean, standard error and count of "
+            "μ per NΩ and Π bin) and shear_modulus.png (μ vs Π with the monolith, inset Π vs φ)."
+        ),
+    )
+    parser.add_argument("--n", type=int, default=6, help="particles per side")
+    parser.add_argument("--seeds", default="1-5", help="seed range a-b or list (default 1-5)")
+    parser.add_argument("--n-omega", default="1/20,1/133,1/754", metavar="LIST")
+    parser.add_argument("--target-pressure", type=float, default=10.0)
+    parser.add_argument("--bin-width", type=float, default=1.0, help="Π bin width (NkT)")
+    parser.add_argument("--workers", type=int, default=2, help="runs at a time")
+    parser.add_argument("--out", type=Path, default=Path("results/ensemble"))
+    parser.add_argument("--report-only", action="store_true",
+                        help="only bin and plot the runs already in --out")
+    parser.set_defaults(run=_run_ensemble)
+
+
+def _run_ensemble(args: argparse.Namespace) -> int:
+    import numpy as np
+
+    from .ensemble import bin_by_pressure, launch_all, load_run, run_dir, write_binned
+    from .plots import shear_modulus_figure
+
+    seeds = _parse_seeds(args.seeds)
+    texts = [t for t, _ in _parse_list(args.n_omega, "--n-omega")]
+    for t, v in _parse_list(args.n_omega, "--n-omega"):
+        if not v > 0:
+            raise UsageError(f"--n-omega: NΩ must be > 0, got {t!r}")
+    if args.n < 2:
+        raise UsageError(f"--n: n must be >= 2, got {args.n}")
+    if not args.target_pressure > 0 or not args.bin_width > 0:
+        raise UsageError("--target-pressure and --bin-width must be > 0")
+    jobs = [(args.n, t, s) for t in texts for s in seeds]
+    if not args.report_only:
+        launch_all(args.out, jobs, args.target_pressure, workers=args.workers)
+    runs = [load_run(run_dir(args.out, *j)) for j in jobs
+            if (run_dir(args.out, *j) / "compression.csv").exists()]
+    if not runs:
+        raise UsageError(f"--out: no runs found in {args.out}")
+    edges = np.arange(0.0, args.target_pressure + args.bin_width, args.bin_width)
+    binned = bin_by_pressure(runs, edges)
+    table = write_binned(args.out / "ensemble.csv", binned)
+    figure = shear_modulus_figure(
+        args.out / "shear_modulus.png", binned,
+        [{"n_omega": r["config"]["n_omega"], "phi": r["columns"]["phi"],
+          "pressure": r["columns"]["pressure"]} for r in runs])
+    print(f"{'NΩ':>8} {'Π bin':>11} {'μ mean':>8} {'± s.e.':>8} {'n':>4}")
+    for b in binned:
+        if b["count"]:
+            print(f"{b['n_omega']:8.5f} {b['pressure_lo']:5.2f}–{b['pressure_hi']:<5.2f} "
+                  f"{b['mean']:8.4f} {b['stderr']:8.4f} {b['count']:4d}")
+    done = sum(r["status"] == "completed" for r in runs)
+    print(f"{done}/{len(jobs)} runs completed; wrote {table} and {figure}")
+    return 0 if done == len(jobs) else 1
+
+
 # --------------------------------------------------------------------------- entry point
 
 # one registration function per subcommand, in the order shown by --help
 _SUBCOMMANDS: tuple[Callable[[argparse._SubParsersAction], None], ...] = (
     _add_monolith,
     _add_compress,
+    _add_ensemble,
 )
 
 

@@ -20,7 +20,10 @@ from scipy.optimize import brentq
 
 from .monolith import compression_modulus, free_swelling_ratio, osmotic_pressure
 
-__all__ = ["fraction_label", "phi_at_pressure", "monolith_figure", "pressure_phi_figure"]
+__all__ = [
+    "fraction_label", "phi_at_pressure", "monolith_figure", "pressure_phi_figure",
+    "shear_modulus_figure",
+]
 
 _DPI = 120
 _N_CURVE = 400  # points per analytic curve: smooth at this size, still a small PNG
@@ -158,4 +161,47 @@ def pressure_phi_figure(
     ax.set_ylim(bottom=min(0.0, ax.get_ylim()[0]))
     ax.grid(alpha=0.3)
     ax.legend(frameon=False, fontsize="small")
+    return _save(fig, path)
+
+
+def shear_modulus_figure(path: str | Path, binned: Sequence[Mapping],
+                         runs: Sequence[Mapping] = ()) -> Path:
+    """μ/NkT vs Π/NkT per NΩ (bin means ± standard error) with the monolith μ = 1; inset
+    Π/NkT vs φ of every run (points) with the monolith curves.
+
+    ``binned``: rows of :func:`hydrogel_dolfinx.ensemble.bin_by_pressure`; ``runs``: dicts
+    with ``n_omega``, ``phi``, ``pressure``.
+    """
+    fig = Figure(figsize=(5.6, 4.4), layout="constrained")
+    ax = fig.subplots()
+    materials = sorted({float(b["n_omega"]) for b in binned}, reverse=True)
+    for k, n_omega in enumerate(materials):
+        rows = [b for b in binned if float(b["n_omega"]) == n_omega and b["count"] > 0]
+        P = np.array([b["pressure_mean"] for b in rows], dtype=float)
+        mu = np.array([b["mean"] for b in rows], dtype=float)
+        err = np.array([b["stderr"] for b in rows], dtype=float)
+        ax.errorbar(P, mu, yerr=np.nan_to_num(err), fmt="o-", ms=4, capsize=2,
+                    color=f"C{k}", label=f"NΩ = {fraction_label(n_omega)}")
+    ax.axhline(1.0, color="red", linewidth=1.2, label="monolith (2D): μ = NkT")
+    ax.set_xlabel("Cauchy osmotic pressure Π / NkT")
+    ax.set_ylabel("shear modulus μ / NkT")
+    ax.set_xlim(left=0.0)
+    ax.set_ylim(0.0, 1.1)
+    ax.grid(alpha=0.3)
+    ax.legend(frameon=False, fontsize="small", loc="lower right")
+    if runs:
+        inset = ax.inset_axes([0.1, 0.55, 0.36, 0.36])
+        p_max = 0.0
+        for run in runs:
+            k = materials.index(float(run["n_omega"])) if float(run["n_omega"]) in materials \
+                else 0
+            inset.plot(run["phi"], run["pressure"], ".", ms=2, color=f"C{k}")
+            p_max = max(p_max, float(np.nanmax(run["pressure"])))
+        for k, n_omega in enumerate(materials):
+            phi = _phi_grid(n_omega, 0.0, max(p_max, 1.0))
+            inset.plot(phi, osmotic_pressure(free_swelling_ratio(n_omega) / phi, n_omega),
+                       color=f"C{k}", linewidth=1.0)
+        inset.set_xlabel("φ", fontsize="x-small")
+        inset.set_ylabel("Π / NkT", fontsize="x-small")
+        inset.tick_params(labelsize="x-small")
     return _save(fig, path)

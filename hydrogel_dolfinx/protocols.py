@@ -21,8 +21,8 @@ from dataclasses import dataclass
 import numpy as np
 from mpi4py import MPI
 
-from .config import PackingConfig
 from .analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+from .config import PackingConfig
 from .io import RunDirectory
 from .jamming import jam_disks
 from .model import PackingModel
@@ -154,7 +154,7 @@ def compress(
             bar.set_postfix(phi=f"{row['phi']:.3f}", step=row["step"])
             bar.refresh()
 
-    def accept(result, negative, iterations, wall, next_delta):
+    def accept(result, negative, iterations, wall, next_delta, step_used):
         row = {"step": len(rows)}
         row.update(model.measure())
         row.update(
@@ -162,7 +162,7 @@ def compress(
             snes_reason=result.reason,
             residual_norm=result.residual_norm,
             negative_eigenvalues=negative,
-            step_delta=delta,
+            step_delta=step_used,
             wall_s=wall,
         )
         row.update(_shear_columns(model, row, control))
@@ -186,7 +186,7 @@ def compress(
         result, negative, iterations = _relax(model, control.saddle_retries)
         if not result.converged:
             raise RuntimeError(f"first state past jamming did not converge: {result}")
-        accept(result, negative, iterations, time.perf_counter() - t0, delta)
+        accept(result, negative, iterations, time.perf_counter() - t0, delta, 0.0)
     else:
         advance_bar(rows[-1])
 
@@ -195,10 +195,11 @@ def compress(
         if len(rows) > control.max_steps:
             status = "stopped: max_steps"
             break
-        delta = min(delta, _pressure_cap(rows, control), control.max_step)
+        # the cap (pressure rise, target) shortens this step only, not the controller's δ
+        step = min(delta, _pressure_cap(rows, control), control.max_step)
         u_prev, box_prev = model.get_state()
         t0 = time.perf_counter()
-        s = math.exp(-delta)
+        s = math.exp(-step)
         model.deform_affine([s, s])
         try:
             result, negative, iterations = _relax(model, control.saddle_retries)
@@ -207,7 +208,7 @@ def compress(
             ok, result = False, None
         if not ok:
             model.set_state(u_prev, box_prev)
-            delta *= 0.5
+            delta = 0.5 * step
             say(f"  step rejected (reason {getattr(result, 'reason', 'domain')}); "
                 f"δ → {delta:.3g}")
             if delta < control.min_step:
@@ -217,7 +218,7 @@ def compress(
         next_delta = delta
         if iterations <= control.easy_iterations:
             next_delta = min(1.5 * delta, control.max_step)
-        accept(result, negative, iterations, time.perf_counter() - t0, next_delta)
+        accept(result, negative, iterations, time.perf_counter() - t0, next_delta, step)
         delta = next_delta
     if bar is not None:
         bar.close()

@@ -85,7 +85,7 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
     assert len(cut) == len(full)
     for a, b in zip(full, cut, strict=True):
         for key in a:
-            if key == "wall_s":
+            if key.endswith("wall_s"):  # timings differ, states must not
                 continue
             assert a[key] == b[key], (key, a[key], b[key])  # bit-identical states
 

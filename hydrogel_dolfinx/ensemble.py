@@ -1,0 +1,95 @@
+"""Ensembles of compression runs over seeds and NΩ, and their statistics binned in Π.
+
+Each run is its own ``hydrogel-dolfinx compress`` process (no shared state; an interrupted
+ensemble resumes every unfinished run). :func:`bin_by_pressure` reduces the runs' tables to
+mean, standard error and count of μ per NΩ and Π bin — the data of the μ(Π) figure.
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import subprocess
+import sys
+from collections.abc import Iterable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["run_dir", "launch", "load_run", "bin_by_pressure", "write_binned"]
+
+
+def run_dir(out: Path, n: int, n_omega: str, seed: int) -> Path:
+    return Path(out) / f"n{n}_nomega{n_omega.replace('/', '_')}_seed{seed}"
+
+
+def launch(out: Path, n: int, n_omega: str, seed: int, target_pressure: float,
+           extra: Sequence[str] = ()) -> Path:
+    """Run (or resume, or skip if completed) one compression; returns its directory."""
+    path = run_dir(out, n, n_omega, seed)
+    status = None
+    if (path / "run.json").exists():
+        status = json.loads((path / "run.json").read_text()).get("status")
+    if status != "completed":
+        cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", str(n),
+               "--seed", str(seed), "--n-omega", n_omega,
+               "--target-pressure", str(target_pressure), "--out", str(path), "--quiet",
+               "--no-progress", *extra]
+        if (path / "run.json").exists():
+            cmd.append("--resume")
+        path.parent.mkdir(parents=True, exist_ok=True)
+        with open(path.parent / f"{path.name}.log", "a") as log:
+            subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False)
+    return path
+
+
+def launch_all(out: Path, jobs: Iterable[tuple[int, str, int]], target_pressure: float,
+               workers: int = 2, extra: Sequence[str] = ()) -> list[Path]:
+    with ThreadPoolExecutor(workers) as pool:
+        return list(pool.map(lambda j: launch(out, *j, target_pressure, extra), jobs))
+
+
+def load_run(path: Path) -> dict:
+    """run.json and the compression table of one run, columns as float arrays."""
+    info = json.loads((Path(path) / "run.json").read_text())
+    with open(Path(path) / "compression.csv") as f:
+        rows = list(csv.DictReader(f))
+    columns = {k: np.array([float(r[k]) if r.get(k, "") != "" else np.nan for r in rows])
+               for k in (rows[0] if rows else {})}
+    cfg = info["parameters"]["config"]
+    return {"info": info, "config": cfg, "columns": columns, "status": info.get("status")}
+
+
+def bin_by_pressure(runs: Sequence[dict], edges: np.ndarray, key: str = "mu_step") -> list[dict]:
+    """Per NΩ and Π bin: mean, standard error (σ/√n) and count of ``key``."""
+    out = []
+    by_material: dict[float, list[dict]] = {}
+    for run in runs:
+        by_material.setdefault(float(run["config"]["n_omega"]), []).append(run)
+    for n_omega, group in sorted(by_material.items(), reverse=True):
+        P = np.concatenate([g["columns"]["pressure"] for g in group])
+        values = np.concatenate([
+            g["columns"].get(key, np.full(g["columns"]["pressure"].shape, np.nan))
+            for g in group])
+        for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+            sel = (P >= lo) & (P < hi) & np.isfinite(values)
+            v = values[sel]
+            out.append({
+                "n_omega": n_omega, "pressure_lo": lo, "pressure_hi": hi,
+                "pressure_mean": float(P[sel].mean()) if v.size else np.nan,
+                "mean": float(v.mean()) if v.size else np.nan,
+                "stderr": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else np.nan,
+                "count": int(v.size),
+                "runs": len(group),
+            })
+    return out
+
+
+def write_binned(path: Path, binned: list[dict]) -> Path:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, fieldnames=list(binned[0]), lineterminator="\n")
+        writer.writeheader()
+        for row in binned:
+            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+    return path
