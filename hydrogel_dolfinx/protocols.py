@@ -237,8 +237,13 @@ def _shear_columns(model: PackingModel, row: dict, control: CompressionControl) 
     t0 = time.perf_counter()
     target = PackingStrain(model)
     linear = shear_modulus_linear(target)
-    step = shear_modulus_step(target, control.shear_eps)
-    return {"mu_step": step.mu, "mu_linear": linear.mu, "shear_stress": linear.shear_stress,
+    try:
+        mu_step = shear_modulus_step(target, control.shear_eps).mu
+    except RuntimeError:
+        # the sheared state did not converge (e.g. the strain set off a rearrangement): no
+        # modulus is reported for this state, the compression itself goes on
+        mu_step = nan
+    return {"mu_step": mu_step, "mu_linear": linear.mu, "shear_stress": linear.shear_stress,
             "shear_wall_s": time.perf_counter() - t0}
 
 
