@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from hydrogel_dolfinx.cli import parse_fraction
-from hydrogel_dolfinx.ensemble import launch
+from hydrogel_dolfinx.ensemble import launch, run_dir
 from hydrogel_dolfinx.plots import pressure_phi_figure
 
 
@@ -38,6 +38,10 @@ def summarise(path: Path, n: int, n_omega: str, seed: int) -> dict:
     sel = P >= 0.5
     dev = np.abs(P[sel] / Pm[sel] - 1.0) if sel.any() else np.array([np.nan])
     last = rows[-1] if rows else {}
+    mu_s = np.array([float(r.get("mu_step") or "nan") for r in rows])
+    mu_l = np.array([float(r.get("mu_linear") or "nan") for r in rows])
+    ok = np.isfinite(mu_s) & np.isfinite(mu_l) & (mu_l > 0)
+    route_dev = np.abs(mu_s[ok] / mu_l[ok] - 1.0)
     return {
         "N": n * n, "n_omega": n_omega, "seed": seed,
         "status": info.get("status", "missing"),
@@ -50,6 +54,11 @@ def summarise(path: Path, n: int, n_omega: str, seed: int) -> dict:
         "snes_its_max": int(its.max()) if its.size else -1,
         "negative_eigenvalues_max": int(neg.max()) if neg.size else -1,
         "skin_fraction_final": float(last.get("skin_fraction", "nan")),
+        "mu_final": float(mu_s[-1]) if mu_s.size else float("nan"),
+        "mu_max": float(np.nanmax(mu_s)) if np.isfinite(mu_s).any() else float("nan"),
+        "mu_routes_median_rel_diff": float(np.median(route_dev)) if route_dev.size
+        else float("nan"),
+        "mu_step_failed": int(np.sum(np.isnan(mu_s) & np.isfinite(mu_l))),
         "wall_s": float(info.get("wall_s", np.nan)),
         "path": str(path),
         "_phi": [float(r["phi"]) for r in rows], "_pressure": P.tolist(),
@@ -64,14 +73,19 @@ def main(argv=None) -> int:
     p.add_argument("--target-pressure", type=float, default=10.0)
     p.add_argument("--out", type=Path, default=Path("results/sweep"))
     p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--report-only", action="store_true", help="summarise the runs on disk")
     p.add_argument("extra", nargs="*", help="extra options passed to compress (after --)")
     a = p.parse_args(argv)
     jobs = [(int(n), no, int(s)) for n in a.n.split(",") for no in a.n_omega.split(",")
             for s in a.seeds.split(",")]
     t0 = time.perf_counter()
-    with ThreadPoolExecutor(a.workers) as pool:
-        results = list(pool.map(
-            lambda j: summarise(launch(a.out, *j, a.target_pressure, a.extra), *j), jobs))
+    if a.report_only:
+        results = [summarise(run_dir(a.out, *j), *j) for j in jobs
+                   if (run_dir(a.out, *j) / "run.json").exists()]
+    else:
+        with ThreadPoolExecutor(a.workers) as pool:
+            results = list(pool.map(
+                lambda j: summarise(launch(a.out, *j, a.target_pressure, a.extra), *j), jobs))
     write_summary(a.out, results, time.perf_counter() - t0)
     return 0 if all(r["status"] == "completed" for r in results) else 1
 
@@ -84,7 +98,8 @@ def write_summary(out: Path, results: list[dict], wall: float) -> None:
         w.writerows(results)
     cols = ["N", "n_omega", "seed", "status", "steps", "phi_final", "pressure_final",
             "max_rel_dev_pressure_ge_0.5", "snes_its_mean", "snes_its_max",
-            "negative_eigenvalues_max", "skin_fraction_final", "wall_s"]
+            "negative_eigenvalues_max", "skin_fraction_final", "mu_final", "mu_max",
+            "mu_routes_median_rel_diff", "mu_step_failed", "wall_s"]
     lines = ["| " + " | ".join(cols) + " |", "|" + "---|" * len(cols)]
     for r in results:
         cells = []
