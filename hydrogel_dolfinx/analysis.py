@@ -29,6 +29,8 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
+from .solver import cholesky_solver
+
 __all__ = ["PackingStrain", "ShearResult", "shear_modulus_linear", "shear_modulus_step"]
 
 
@@ -102,12 +104,7 @@ def shear_modulus_linear(target, h: float = 1e-6, zero_mode_shift: float = 1e-8)
         b.axpy(-1.0, r_minus)
         b.scale(-1.0 / (2.0 * h))  # −dR/dε
         w = b.duplicate()
-        ksp = PETSc.KSP().create(solver.comm)
-        ksp.setOperators(H, H)
-        ksp.setType("preonly")
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
+        ksp = cholesky_solver(H)
         ksp.solve(b, w)
         ksp.destroy()
         stresses = []

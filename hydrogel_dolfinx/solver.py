@@ -41,7 +41,10 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
-__all__ = ["EnergyItem", "Equilibrium", "SolveResult", "DomainError", "jacobian_points"]
+__all__ = [
+    "DomainError", "EnergyItem", "Equilibrium", "SolveResult", "cholesky_solver",
+    "jacobian_points", "ldlt_inertia",
+]
 
 
 class DomainError(RuntimeError):
@@ -121,6 +124,32 @@ def _fraction_to_boundary(F0: np.ndarray, G: np.ndarray, tau: float) -> float:
     roots = roots[np.isfinite(roots) & (roots > 0)]
     alpha_max = roots.min() if roots.size else np.inf
     return float(min(1.0, tau * alpha_max))
+
+
+def cholesky_solver(A: PETSc.Mat) -> PETSc.KSP:
+    """A direct LDLᵀ solver (MUMPS) of the symmetric ``A``, factorised, with null-pivot
+    detection (needed for the inertia) and, in parallel, the global inertia."""
+    ksp = PETSc.KSP().create(A.getComm())
+    ksp.setOperators(A, A)
+    ksp.setType("preonly")
+    pc = ksp.getPC()
+    pc.setType("cholesky")
+    pc.setFactorSolverType("mumps")
+    pc.setFactorSetUpSolverType()
+    factor = pc.getFactorMatrix()
+    factor.setMumpsIcntl(24, 1)
+    if A.getComm().getSize() > 1:
+        factor.setMumpsIcntl(13, 1)
+    pc.setUp()
+    return ksp
+
+
+def ldlt_inertia(A: PETSc.Mat) -> tuple[int, int, int]:
+    """(negative, zero, positive) pivot counts of the LDLᵀ factorisation of ``A``."""
+    ksp = cholesky_solver(A)
+    result = ksp.getPC().getFactorMatrix().getInertia()
+    ksp.destroy()
+    return tuple(int(k) for k in result)
 
 
 class Equilibrium:
@@ -515,41 +544,15 @@ class Equilibrium:
         A = H.duplicate(copy=True)
         if shift:
             self._add_shift(A, shift)
-        ksp = PETSc.KSP().create(self.comm)
-        ksp.setOperators(A, A)
-        ksp.setType("preonly")
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
-        pc.setFactorSetUpSolverType()
-        F = pc.getFactorMatrix()
-        F.setMumpsIcntl(24, 1)
-        if self.comm.size > 1:
-            F.setMumpsIcntl(13, 1)
-        pc.setUp()
-        negative = pc.getFactorMatrix().getInertia()[0]
-        ksp.destroy()
+        negative = ldlt_inertia(A)[0]
         A.destroy()
-        return int(negative)
+        return negative
 
     def inertia(self, shift: float = 0.0) -> tuple[int, int, int]:
         """(negative, zero, positive) pivot counts of LDLᵀ of H + shift·M at the current u."""
         A = self.assemble_hessian()
         if shift > 0:
             self._add_shift(A, shift)
-        ksp = PETSc.KSP().create(self.comm)
-        ksp.setOperators(A, A)
-        ksp.setType("preonly")
-        pc = ksp.getPC()
-        pc.setType("cholesky")
-        pc.setFactorSolverType("mumps")
-        pc.setFactorSetUpSolverType()
-        F = pc.getFactorMatrix()
-        F.setMumpsIcntl(24, 1)
-        if self.comm.size > 1:
-            F.setMumpsIcntl(13, 1)
-        pc.setUp()
-        result = pc.getFactorMatrix().getInertia()
-        ksp.destroy()
+        result = ldlt_inertia(A)
         A.destroy()
-        return tuple(int(k) for k in result)
+        return result
