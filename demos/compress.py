@@ -41,7 +41,8 @@ OUT = os.environ.get("HYDROGEL_DEMO_OUT", "results/demo_compress")
 config = PackingConfig(n=N_SIDE, seed=SEED, n_omega=N_OMEGA, surface_spacing=SURFACE_SPACING)
 control = CompressionControl(target_pressure=TARGET_PRESSURE)
 comm = MPI.COMM_WORLD
-resume = os.path.exists(os.path.join(OUT, "run.json"))
+# rank 0 decides: a saved run in OUT is continued (or re-reported) rather than overwritten
+resume = comm.bcast(os.path.exists(os.path.join(OUT, "run.json")), root=0)
 rows = compress(config, control, OUT, resume=resume, comm=comm, progress=True)
 # -
 

@@ -43,7 +43,7 @@ for n_omega in N_OMEGAS:
     for seed in SEEDS:
         path = OUT / f"nomega{1 / n_omega:.0f}_seed{seed}"
         config = PackingConfig(n=N_SIDE, seed=seed, n_omega=n_omega)
-        resume = (path / "run.json").exists()
+        resume = comm.bcast((path / "run.json").exists(), root=0)
         compress(config, CompressionControl(target_pressure=TARGET_PRESSURE), path,
                  resume=resume, comm=comm, progress=False)
         paths.append(path)

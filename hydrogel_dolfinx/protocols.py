@@ -122,6 +122,9 @@ def compress(
 ) -> list[dict]:
     """Run (or resume) a compression; returns the rows of ``compression.csv``."""
     _validate_target(config, control)
+    # every rank must take the same branch (a rank testing the folder itself could see the
+    # run.json that rank 0 has just written, and wait for a checkpoint that never comes)
+    resume = comm.bcast(bool(resume), root=0)
     params = {"config": config.as_dict(), "control": control.__dict__.copy()}
     run = RunDirectory(out, table="compression", parameters=params, resume=resume, comm=comm)
     t_start = time.perf_counter()
