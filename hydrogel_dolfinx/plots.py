@@ -186,11 +186,11 @@ def shear_modulus_figure(path: str | Path, binned: Sequence[Mapping],
     ax.set_xlabel("Cauchy osmotic pressure Π / NkT")
     ax.set_ylabel("shear modulus μ / NkT")
     ax.set_xlim(left=0.0)
-    ax.set_ylim(0.0, 1.1)
+    ax.set_ylim(0.0, 1.5)  # head room for the legend above the data
     ax.grid(alpha=0.3)
-    ax.legend(frameon=False, fontsize="small", loc="lower right")
+    ax.legend(frameon=False, fontsize="small", loc="upper left", ncol=2)
     if runs:
-        inset = ax.inset_axes([0.1, 0.55, 0.36, 0.36])
+        inset = ax.inset_axes([0.6, 0.1, 0.36, 0.3])
         p_max = 0.0
         for run in runs:
             k = materials.index(float(run["n_omega"])) if float(run["n_omega"]) in materials \
