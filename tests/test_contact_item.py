@@ -3,6 +3,7 @@
 import numpy as np
 import pytest
 from mpi4py import MPI
+from taylor import taylor_rates
 
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
@@ -40,27 +41,9 @@ def test_total_energy_taylor_with_contact():
     def at(h):
         model.set_state(u0 + h * du, model.box)
 
-    at(0.0)
-    E0 = eq.energy()
-    g0 = eq.assemble_residual().copy()
-    H = eq.assemble_hessian()
-    dv = g0.duplicate()
-    n_own = dv.getLocalSize()
-    dv.array[:] = du[:n_own]
-    Hdu = g0.duplicate()
-    H.mult(dv, Hdu)
-    slope = g0.dot(dv)
-    rE, rg = [], []
-    hs = 0.5 ** np.arange(1, 6)
-    for h in hs:
-        at(h)
-        rE.append(abs(eq.energy() - E0 - h * slope))
-        g = eq.assemble_residual().copy()
-        g.axpy(-1.0, g0)
-        g.axpy(-h, Hdu)
-        rg.append(g.norm())
-    for r in (np.array(rE), np.array(rg)):
-        rates = np.log2(r[:-1] / r[1:])
+    dv = eq.assemble_residual().duplicate()
+    dv.array[:] = du[: dv.getLocalSize()]
+    for rates in taylor_rates(eq, at, dv, 0.5 ** np.arange(1, 6)):
         assert np.all(rates > 1.8), rates
 
 

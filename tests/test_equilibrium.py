@@ -7,6 +7,7 @@ import ufl
 from dolfinx import fem
 from dolfinx.io import gmsh as gmshio
 from mpi4py import MPI
+from taylor import taylor_rates
 
 from hydrogel_dolfinx.block import distorted_unit_square
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
@@ -85,24 +86,7 @@ def test_taylor_residual_and_jacobian_on_distorted_mesh():
         u.x.array[:] = u0 + h * du.x.array
         eq.refresh()
 
-    at(0.0)
-    E0 = eq.energy()
-    g0 = eq.assemble_residual().copy()
-    H0 = eq.assemble_hessian()
-    Hdu = g0.duplicate()
-    H0.mult(du.x.petsc_vec, Hdu)
-    slope = g0.dot(du.x.petsc_vec)
-    hs = 0.1 * 0.5 ** np.arange(5)
-    rE, rg = [], []
-    for h in hs:
-        at(h)
-        rE.append(abs(eq.energy() - E0 - h * slope))
-        g = eq.assemble_residual().copy()
-        g.axpy(-1.0, g0)
-        g.axpy(-h, Hdu)
-        rg.append(g.norm())
-    for r in (np.array(rE), np.array(rg)):
-        rates = np.log2(r[:-1] / r[1:])
+    for rates in taylor_rates(eq, at, du.x.petsc_vec, 0.1 * 0.5 ** np.arange(5)):
         assert np.all(rates > 1.9), rates  # second-order remainder
 
 
