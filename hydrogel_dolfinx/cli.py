@@ -189,11 +189,13 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--target-pressure", default=None, help="stop at Π ≥ this (NkT); default 4")
     arg("--target-phi", default=None, help="stop at φ ≥ this instead")
     arg("--surface-spacing", type=float, default=d["surface_spacing"].default,
-        help="dry surface node spacing h (default %(default)s)")
+        help="dry surface node spacing h (default 0.1, finer if the swelling needs it: "
+             "min(0.1, R/(2 sqrt(J0))))")
     arg("--interior-spacing", type=float, default=None,
         help="interior element size (default min(0.5, 6h))")
     arg("--degree", type=int, default=1, choices=(1, 2), help="Lagrange degree of u")
-    arg("--contact-range", type=float, default=d["contact_range"].default, help="R / h")
+    arg("--contact-range", type=float, default=d["contact_range"].default,
+        help="R / h (default: R = 0.6)")
     arg("--contact-strength", type=float, default=d["contact_strength"].default,
         help="V0 / (NkT h²)")
     arg("--contact-exponent", type=float, default=d["contact_exponent"].default, help="a")
@@ -203,6 +205,9 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--max-step", type=float, default=0.05, help="largest compression step")
     arg("--max-pressure-step", type=float, default=0.5, help="largest Π increase per step")
     arg("--out", type=Path, default=Path("results/compress"), help="output directory")
+    arg("--snapshots", default="1.5,1.73,1.9,2.1",
+        help="keep the first state past each of these φ in OUT/snapshots (comma list, "
+             "'' for none)")
     arg("--resume", action="store_true", help="continue the run saved in --out")
     arg("--quiet", action="store_true", help="no per-step lines (progress bar only)")
     arg("--no-progress", action="store_true", help="no progress bar")
@@ -242,11 +247,12 @@ def _run_compress(args: argparse.Namespace) -> int:
         )
     except ValueError as err:
         raise UsageError(_option_name(str(err))) from None
+    snapshots = [_number(v, "--snapshots") for v in args.snapshots.split(",") if v.strip()]
     comm = MPI.COMM_WORLD
     log = None if args.quiet else print
     try:
         rows = compress(config, control, args.out, resume=args.resume, comm=comm,
-                        progress=not args.no_progress, log=log)
+                        progress=not args.no_progress, log=log, snapshots=snapshots)
     except ValueError as err:  # bad target or an --out/--resume conflict, found before work
         raise UsageError(_option_name(str(err))) from None
     if comm.rank == 0:
@@ -336,7 +342,8 @@ def _run_ensemble(args: argparse.Namespace) -> int:
         raise UsageError(f"--n: n must be >= 2, got {args.n}")
     if not args.target_pressure > 0 or not args.bin_width > 0:
         raise UsageError("--target-pressure and --bin-width must be > 0")
-    jobs = [(args.n, t, s) for t in texts for s in seeds]
+    # seed-major: an interrupted ensemble still covers every NΩ
+    jobs = [(args.n, t, s) for s in seeds for t in texts]
     if not args.report_only:
         launch_all(args.out, jobs, args.target_pressure, workers=args.workers)
     runs = [load_run(run_dir(args.out, *j)) for j in jobs

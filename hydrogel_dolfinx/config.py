@@ -4,6 +4,14 @@ Contact parameters are tied to the dry surface spacing ``h`` so one number sets 
 ``R = contact_range · h``, ``rc = cutoff · R``, ``V0 = contact_strength · NkT · h²`` (an energy
 per unit thickness: NkT is an energy per dry area). With ``V0 ∝ h²`` the force per unit length
 of a facet at a given gap does not depend on ``h``.
+
+Node-pair repulsion is a continuous wall only if ``R`` spans several *swollen* node spacings
+``√J0 · h``. At ``R ≈ 1.3 √J0 h`` (the MODEL's ``R = 6 h`` for NΩ = 1/754, J0 = 20.3) a
+compressed surface opens between two of its nodes and a corner of the neighbour pokes through
+(the energy barrier is one stretched edge, far below ``Π`` × its area), so ``R ≥ 2 √J0 h`` is
+required. By default ``R = 0.6`` (six spacings of ``h = 0.1``) and ``h`` is refined where the
+swelling demands it: ``h = min(0.1, R / (2 √J0))``, i.e. ``h = 0.1, 0.1, 0.0667`` for
+NΩ = 1/20, 1/133, 1/754 with the same ``R`` for all three.
 """
 
 from __future__ import annotations
@@ -16,7 +24,29 @@ import numpy as np
 from .contact import ContactLaw
 from .monolith import free_swelling_ratio, validate_material
 
-__all__ = ["PackingConfig"]
+__all__ = ["PackingConfig", "default_resolution"]
+
+DEFAULT_SPACING = 0.1
+DEFAULT_RANGE_RATIO = 6.0  # R / h where h = DEFAULT_SPACING is fine enough
+DEFAULT_RANGE = DEFAULT_RANGE_RATIO * DEFAULT_SPACING  # R = 0.6 (dry units)
+MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
+
+
+def default_resolution(n_omega, chi=0.0, surface_spacing=None, contact_range=None):
+    """(h, R/h) with the unset ones filled in: R = 0.6 and h = min(0.1, R / (2√J0)) when
+    neither is given; with one given, the other keeps R ≥ 2 √J0 h (and R/h ≥ 6)."""
+    if surface_spacing is not None and contact_range is not None:
+        return surface_spacing, contact_range
+    validate_material(n_omega, chi, 2)
+    stretch = float(np.sqrt(free_swelling_ratio(n_omega, chi)))
+    need = MIN_SWOLLEN_SPACINGS * stretch  # smallest R/h
+    if surface_spacing is None and contact_range is None:
+        if DEFAULT_RANGE_RATIO >= need:
+            return DEFAULT_SPACING, DEFAULT_RANGE_RATIO
+        return DEFAULT_RANGE / need, need
+    if contact_range is None:
+        return surface_spacing, max(DEFAULT_RANGE_RATIO, need)
+    return DEFAULT_SPACING, contact_range
 
 
 @dataclass(frozen=True)
@@ -28,10 +58,10 @@ class PackingConfig:
     n_omega: float = 1 / 133
     chi: float = 0.0
     ratio: float = 1.4  # dry radius ratio large/small
-    surface_spacing: float = 0.1  # dry surface node spacing h
+    surface_spacing: float | None = None  # dry surface node spacing h (None: see module doc)
     interior_spacing: float | None = None  # default: geometry's graded choice
     degree: int = 1  # P1 or P2 displacement
-    contact_range: float = 6.0  # R / h
+    contact_range: float | None = None  # R / h (None: see module doc)
     contact_strength: float = 1.0  # V0 / (NkT h²)
     contact_exponent: float = 12.0  # a
     cutoff: float = 1.5  # rc / R
@@ -40,6 +70,10 @@ class PackingConfig:
     atol: float = 1e-9  # ‖∇E‖₂ accepted as equilibrium
 
     def __post_init__(self):
+        h, c = default_resolution(self.n_omega, self.chi, self.surface_spacing,
+                                  self.contact_range)
+        object.__setattr__(self, "surface_spacing", h)
+        object.__setattr__(self, "contact_range", c)
         self.validate()
 
     # -- derived ---------------------------------------------------------------------------
@@ -82,11 +116,13 @@ class PackingConfig:
         stretch = np.sqrt(self.j0)
         h, R = self.surface_spacing, self.contact_range * self.surface_spacing
         rc = self.cutoff * R
-        # nodes of one surface must not slip between the swollen nodes of another
-        if R <= stretch * h:
+        # nodes of one surface must not poke between the swollen nodes of another
+        if R < MIN_SWOLLEN_SPACINGS * stretch * h * (1.0 - 1e-12):
             raise ValueError(
-                f"contact_range R/h = {self.contact_range} is too short: R = {R:.3g} must exceed "
-                f"the swollen surface spacing sqrt(J0)·h = {stretch * h:.3g}"
+                f"contact_range R/h = {self.contact_range:g} is too short for n_omega = "
+                f"{self.n_omega:g}: R = {R:.3g} must be >= {MIN_SWOLLEN_SPACINGS:g} swollen "
+                f"surface spacings sqrt(J0)·h = {stretch * h:.3g} (else surfaces interpenetrate "
+                f"between nodes); use contact_range >= {MIN_SWOLLEN_SPACINGS * stretch:.3g}"
             )
         # the skin (≈ R) must stay a small part of the smallest swollen particle
         if rc > 0.5 * stretch:

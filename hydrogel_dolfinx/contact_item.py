@@ -19,7 +19,7 @@ import scipy.sparse as sp
 from dolfinx import fem
 from petsc4py import PETSc
 
-from . import contact, neighbors
+from . import contact, neighbors, overlap
 from .contact import ContactLaw
 
 __all__ = ["ContactItem", "surface_nodes"]
@@ -72,6 +72,8 @@ class ContactItem:
         self.x = self.X.copy()
         self.nlist = neighbors.allocate(self.x, self.owner, self.box, law.rc, self.skin)
         self.rebuilds = 0
+        self.rings = overlap.surface_rings(self.X, self.owner)
+        self._penetrating = None
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -81,6 +83,7 @@ class ContactItem:
     def set_box(self, box) -> None:
         self.box = np.array(box, dtype=float)
         self.nlist = neighbors.update(self.nlist, self.x, self.owner, self.box)
+        self._penetrating = None
 
     def _gather(self, values_local: np.ndarray) -> np.ndarray:
         return np.concatenate(self.comm.allgather(values_local))
@@ -91,6 +94,20 @@ class ContactItem:
         if neighbors.needs_rebuild(self.nlist, self.x, self.box):
             self.nlist = neighbors.allocate(self.x, self.owner, self.box, self.law.rc, self.skin)
             self.rebuilds += 1
+        self._penetrating = None
+
+    def penetrating_nodes(self) -> np.ndarray:
+        """Surface nodes (gathered numbering) inside another particle (:mod:`overlap`)."""
+        if self._penetrating is None:
+            self._penetrating = overlap.penetrating_nodes(
+                self.x, self.owner, self.rings, self.nlist.pairs, self.box
+            )
+        return self._penetrating
+
+    def admissible(self) -> bool:
+        """False if particles interpenetrate: the solver then treats the state as outside the
+        domain (infinite energy), like J ≤ 1. Same answer on every rank (all nodes gathered)."""
+        return self.penetrating_nodes().size == 0
 
     # -- item interface ----------------------------------------------------------------------
     def energy(self) -> float:

@@ -132,6 +132,25 @@ class RunDirectory:
             self.write_table(rows)
         self.comm.barrier()
 
+    def save_snapshot(self, name: str, X, u, box, row: dict) -> Path:
+        """An extra state kept beside the checkpoint (``snapshots/NAME.npz``), e.g. the first
+        state past a given φ, for post-processing; same content as a checkpoint."""
+        path = self.path / "snapshots" / f"{name}.npz"
+        if self.comm.rank == 0:
+            path.parent.mkdir(exist_ok=True)
+            buf = _io.BytesIO()
+            np.savez(buf, X=X, u=u, box=np.asarray(box),
+                     row=json.dumps(row, default=_jsonable))
+            atomic_write_bytes(path, buf.getvalue())
+        self.comm.barrier()
+        return path
+
+    def snapshot_names(self) -> set[str]:
+        names = None
+        if self.comm.rank == 0:
+            names = {p.stem for p in (self.path / "snapshots").glob("*.npz")}
+        return self.comm.bcast(names, root=0)
+
     def load(self):
         """(X, u, box, rows, controller) on every rank, or None if no checkpoint exists."""
         data = None

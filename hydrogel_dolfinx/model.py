@@ -199,3 +199,24 @@ class PackingModel:
                 "with other mesh parameters?"
             )
         self.set_state(u[idx].ravel(), box)
+
+    def load_state(self, path) -> None:
+        """Set the state saved in a checkpoint or snapshot ``.npz`` (any rank count)."""
+        data = None
+        if self.comm.rank == 0:
+            with np.load(path) as f:
+                data = (f["X"], f["u"], f["box"])
+        self.scatter_state(*self.comm.bcast(data, root=0))
+
+    @classmethod
+    def from_run(cls, run_dir, state=None, comm: MPI.Comm = MPI.COMM_WORLD) -> PackingModel:
+        """The model of a run directory (parameters from its ``run.json``) at its checkpoint,
+        or at ``state`` (a path, e.g. ``run_dir/snapshots/phi_1.500.npz``)."""
+        import json
+        from pathlib import Path
+
+        run_dir = Path(run_dir)
+        params = json.loads((run_dir / "run.json").read_text())["parameters"]["config"]
+        model = cls(PackingConfig(**params), comm)
+        model.load_state(run_dir / "checkpoint.npz" if state is None else state)
+        return model

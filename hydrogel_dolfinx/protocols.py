@@ -28,7 +28,7 @@ from .jamming import jam_disks
 from .model import PackingModel
 from .solver import DomainError
 
-__all__ = ["CompressionControl", "compress"]
+__all__ = ["CompressionControl", "compress", "snapshot_name"]
 
 
 @dataclass(frozen=True)
@@ -36,12 +36,12 @@ class CompressionControl:
     target_pressure: float | None = 4.0
     target_phi: float | None = None
     step: float = 0.01  # initial δ = −Δ ln L
-    min_step: float = 1e-5
+    min_step: float = 1e-4
     max_step: float = 0.05
     max_pressure_step: float = 0.5  # NkT per step, above jamming
     easy_iterations: int = 8
     max_steps: int = 2000
-    saddle_retries: int = 5
+    saddle_retries: int = 3
     jamming_overlap: float = 1e-2  # mean disk overlap (of σ) where the FE stage starts
     shear_eps: float | None = 1e-4  # strain of the μ step (None: no shear modulus)
     shear_min_pressure: float = 0.01  # μ is measured at states above this Π (jammed)
@@ -119,8 +119,12 @@ def compress(
     comm: MPI.Comm = MPI.COMM_WORLD,
     progress: bool = True,
     log=None,
+    snapshots=(),
 ) -> list[dict]:
-    """Run (or resume) a compression; returns the rows of ``compression.csv``."""
+    """Run (or resume) a compression; returns the rows of ``compression.csv``.
+
+    ``snapshots``: φ values; the first accepted state at or past each is kept as
+    ``snapshots/phi_<φ>.npz`` (outputs only: they do not enter the run's parameters)."""
     _validate_target(config, control)
     # every rank must take the same branch (a rank testing the folder itself could see the
     # run.json that rank 0 has just written, and wait for a checkpoint that never comes)
@@ -137,6 +141,8 @@ def compress(
         model.scatter_state(X, u, box)
         delta = ctrl["delta"]
     run.update_json(mesh=model.statistics(), status="running")
+    saved_names = run.snapshot_names()
+    pending = sorted(float(p) for p in snapshots if snapshot_name(p) not in saved_names)
     say = log if (log is not None and comm.rank == 0) else (lambda *_: None)
 
     bar = None
@@ -173,6 +179,10 @@ def compress(
         X, u = model.gather_state()
         # the checkpoint holds the controller as the next step will use it
         run.save(X, u, model.box, rows, {"delta": next_delta})
+        for phi in pending:
+            if row["phi"] >= phi:
+                run.save_snapshot(snapshot_name(phi), X, u, model.box, row)
+        pending[:] = [p for p in pending if row["phi"] < p]
         advance_bar(row)
         say(_format_row(row))
         return row
@@ -229,6 +239,10 @@ def compress(
     if status != "completed":
         raise RuntimeError(f"compression {status} at φ = {rows[-1]['phi']:.4f}")
     return rows
+
+
+def snapshot_name(phi: float) -> str:
+    return f"phi_{phi:.3f}"
 
 
 def _shear_columns(model: PackingModel, row: dict, control: CompressionControl) -> dict:

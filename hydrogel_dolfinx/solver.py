@@ -72,6 +72,10 @@ class EnergyItem(Protocol):
     def max_step(self, u: fem.Function, du: fem.Function) -> float:
         """Largest fraction α ∈ (0, 1] of the step ``u + α du`` the item accepts."""
 
+    def admissible(self) -> bool:
+        """False if the state at the last ``update`` is outside the model (e.g. overlapping
+        particles); the energy is then +inf. Optional: items without it are always valid."""
+
 
 @dataclass
 class SolveResult:
@@ -257,9 +261,16 @@ class Equilibrium:
         local = np.linalg.det(F).min() if F.size else np.inf
         return float(self.comm.allreduce(local, MPI.MIN))
 
-    def energy(self) -> float:
-        """Total energy at the current ``u``; +inf outside the domain (J ≤ 1)."""
+    def admissible(self) -> bool:
+        """Inside the domain: J > 1 everywhere and every item's own condition holds."""
         if not self.min_J() > 1.0:
+            return False
+        return all(getattr(item, "admissible", lambda: True)() for item in self.items)
+
+    def energy(self) -> float:
+        """Total energy at the current ``u``; +inf outside the domain (J ≤ 1, or an item's
+        state not admissible, e.g. interpenetrating particles)."""
+        if not self.admissible():
             return np.inf
         e = self.comm.allreduce(fem.assemble_scalar(self._E), MPI.SUM)
         e += sum(item.energy() for item in self.items)
@@ -455,9 +466,10 @@ class Equilibrium:
         self._A = self.create_matrix()
         self.u.x.petsc_vec.copy(self._x)
         self._set_state(self._x)
-        if not self.min_J() > 1.0:
+        if not self.admissible():
             raise DomainError(
-                f"initial state outside the Flory–Rehner domain: min J = {self.min_J():.6g} ≤ 1"
+                f"initial state outside the domain: min J = {self.min_J():.6g} (must be > 1), "
+                f"or particles interpenetrate"
             )
         iters = [0, 0]
         reason = 0
@@ -479,7 +491,7 @@ class Equilibrium:
         b = self.assemble_residual()
         rnorm = b.norm()
         mj = self.min_J()
-        converged = reason > 0 and rnorm <= self.atol * (1 + 1e-12) and mj > 1.0
+        converged = reason > 0 and rnorm <= self.atol * (1 + 1e-12) and self.admissible()
         result = SolveResult(
             converged=bool(converged),
             reason=int(reason),

@@ -27,7 +27,7 @@ def _read(path):
 
 def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
     rows = compress(SMALL, CompressionControl(target_phi=1.6), tmp_path / "run",
-                    comm=MPI.COMM_SELF, progress=False)
+                    comm=MPI.COMM_SELF, progress=False, snapshots=[1.5])
     phi = np.array([r["phi"] for r in rows])
     rel = np.array([r["pressure"] / r["pressure_monolith"] - 1 for r in rows])
     assert phi[-1] >= 1.6
@@ -40,6 +40,13 @@ def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
     disk = _read(tmp_path / "run" / "compression.csv")
     assert len(disk) == len(rows)
     assert float(disk[-1]["phi"]) == rows[-1]["phi"]
+    # the snapshot is the first state at or past φ = 1.5
+    import json
+
+    with np.load(tmp_path / "run" / "snapshots" / "phi_1.500.npz") as f:
+        snap = json.loads(str(f["row"]))
+    first = next(r for r in rows if r["phi"] >= 1.5)
+    assert snap["step"] == first["step"] and snap["phi"] == first["phi"]
 
 
 def _cli(out, *extra):
@@ -106,6 +113,19 @@ def test_parallel_compression_equals_serial(tmp_path_factory):
         assert a["n_contacts"] == b["n_contacts"]
 
 
+@pytest.mark.parametrize("n_omega, h", [(1 / 20, 0.1), (1 / 133, 0.1), (1 / 754, None)])
+def test_default_resolution_keeps_two_swollen_spacings_in_the_range(n_omega, h):
+    config = PackingConfig(n_omega=n_omega)
+    stretch = np.sqrt(config.j0)
+    assert config.contact_law.R == pytest.approx(0.6, rel=1e-12)
+    if h is not None:
+        assert config.surface_spacing == h and config.contact_range == 6.0
+    assert config.contact_law.R >= 2.0 * stretch * config.surface_spacing * (1 - 1e-12)
+    # given h only, R/h follows; the stored values are the resolved ones (run.json)
+    again = PackingConfig(n_omega=n_omega, surface_spacing=0.05)
+    assert again.as_dict()["contact_range"] >= 2.0 * stretch * (1 - 1e-12)
+
+
 def test_bad_input_is_rejected_before_any_work(tmp_path):
     with pytest.raises(ValueError, match="n must"):
         PackingConfig(n=1)
@@ -115,6 +135,9 @@ def test_bad_input_is_rejected_before_any_work(tmp_path):
         PackingConfig(surface_spacing=0.3)
     with pytest.raises(ValueError, match="contact_range"):
         PackingConfig(n_omega=1 / 754, contact_range=2.0)
+    # R = 6 h is 1.33 swollen spacings at J0 = 20.25: surfaces would interpenetrate
+    with pytest.raises(ValueError, match="contact_range .* too short for n_omega"):
+        PackingConfig(n_omega=1 / 754, surface_spacing=0.1, contact_range=6.0)
     with pytest.raises(ValueError, match="target_phi"):
         compress(SMALL, CompressionControl(target_phi=SMALL.j0), tmp_path / "a",
                  comm=MPI.COMM_SELF, progress=False)

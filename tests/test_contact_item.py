@@ -105,3 +105,32 @@ def test_two_particle_squeeze_is_symmetric():
     grad = contact.gradient(g.law, g.x, g.nlist.pairs, g.box)
     net = np.array([grad[g.owner == k].sum(axis=0) for k in range(2)])
     np.testing.assert_allclose(net[0], -net[1], atol=1e-12)
+
+
+@pytest.mark.parallel
+def test_interpenetrating_particles_are_outside_the_domain():
+    """A surface node pushed into the neighbouring particle (past the node-pair wall, where
+    the contact energy would vanish) makes the state inadmissible: infinite energy, and a
+    solve from there is refused, on every rank alike."""
+    from hydrogel_dolfinx.solver import DomainError
+
+    model = PackingModel(CONFIG, MPI.COMM_WORLD)
+    _squeezed(model, 0.9 * model.law.R)
+    ci = model.contact
+    assert ci.admissible() and np.isfinite(model.solver.energy())
+    # move one particle rigidly onto its nearest neighbour by twice the gap: its facing
+    # nodes end up inside the other particle
+    i, j = ci.active_pairs()[np.argmin(
+        np.linalg.norm(ci.x[ci.active_pairs()[:, 0]] - ci.x[ci.active_pairs()[:, 1]], axis=1))]
+    from hydrogel_dolfinx.periodic import minimum_image
+
+    d = minimum_image(ci.x[j] - ci.x[i], model.box)
+    shift = 2.0 * d + 0.5 * model.law.R * d / np.linalg.norm(d)
+    u = model.u.x.array.reshape(-1, 2).copy()
+    u[model.particle_of_dof == ci.owner[i]] += shift
+    model.set_state(u.ravel(), model.box)
+    assert ci.penetrating_nodes().size > 0
+    assert not model.solver.admissible()
+    assert model.solver.energy() == np.inf
+    with pytest.raises(DomainError, match="interpenetrate"):
+        model.equilibrate()

@@ -29,10 +29,7 @@ def jammed(tmp_path_factory):
     out = tmp_path_factory.mktemp("shear") / "run"
     compress(config, CompressionControl(target_pressure=2.0, shear_eps=None), out,
              comm=MPI.COMM_SELF, progress=False)
-    model = PackingModel(config, MPI.COMM_SELF)
-    data = np.load(out / "checkpoint.npz")
-    model.scatter_state(data["X"], data["u"], data["box"])
-    return model
+    return PackingModel.from_run(out, comm=MPI.COMM_SELF)
 
 
 def test_packing_routes_agree_and_step_is_linear(jammed):

@@ -1,0 +1,87 @@
+"""Interpenetration of particles: is a surface node inside another particle?
+
+The node-pair repulsion is a wall only where nodes are dense. Under a large compressive load a
+surface can open between two of its nodes and let a corner of its neighbour through, and past
+the wall the contact energy vanishes: an energy descent then walks into overlapping particles.
+Such states are outside the model (particles do not overlap), so the solver treats them like
+``J ≤ 1``, as a domain error.
+
+Each particle's boundary is a closed polygon through its surface nodes, ordered by polar angle
+about the particle's centre in the dry (circular) configuration; the order is kept as the
+particle deforms. A node ``i`` is tested against the polygon of another particle ``l`` only if
+it is in a neighbour-list pair with a node ``j`` of ``l``: a node crossing into ``l`` passes
+within a surface spacing of one of ``l``'s nodes. The test point is the image of ``x_i``
+nearest to ``x_j`` (minimum image), and ``l``'s polygon is unwrapped (its nodes are
+contiguous in space), so the test works across the periodic boundary.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+from .periodic import minimum_image
+
+__all__ = ["penetrating_nodes", "points_in_polygon", "surface_rings"]
+
+
+def surface_rings(X: ArrayLike, owner: ArrayLike) -> list[NDArray[np.int64]]:
+    """For each particle (owner value 0..K−1), its node indices in boundary order (ccw)."""
+    X = np.asarray(X, dtype=float)
+    owner = np.asarray(owner)
+    rings = []
+    for k in range(int(owner.max()) + 1 if owner.size else 0):
+        idx = np.flatnonzero(owner == k)
+        if idx.size < 3:
+            raise ValueError(f"particle {k} has {idx.size} surface nodes; a ring needs >= 3")
+        c = X[idx].mean(axis=0)
+        angle = np.arctan2(X[idx, 1] - c[1], X[idx, 0] - c[0])
+        rings.append(idx[np.argsort(angle, kind="stable")])
+    return rings
+
+
+def points_in_polygon(p: ArrayLike, poly: ArrayLike) -> NDArray[np.bool_]:
+    """Even–odd (crossing number) test of points ``p (m, 2)`` against a closed polygon."""
+    p = np.asarray(p, dtype=float).reshape(-1, 2)
+    a = np.asarray(poly, dtype=float)
+    b = np.roll(a, -1, axis=0)
+    py = p[:, 1:2]
+    straddle = (a[None, :, 1] > py) != (b[None, :, 1] > py)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = (py - a[None, :, 1]) / (b[None, :, 1] - a[None, :, 1])
+    x_cross = a[None, :, 0] + t * (b[None, :, 0] - a[None, :, 0])
+    crossings = np.count_nonzero(straddle & (p[:, 0:1] < x_cross), axis=1)
+    return crossings % 2 == 1
+
+
+def penetrating_nodes(
+    x: ArrayLike,
+    owner: ArrayLike,
+    rings: list[NDArray[np.int64]],
+    pairs: ArrayLike,
+    box: ArrayLike,
+) -> NDArray[np.int64]:
+    """Indices of nodes lying inside a particle other than their own (sorted, unique)."""
+    x = np.asarray(x, dtype=float)
+    pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
+    if pairs.size == 0:
+        return np.zeros(0, dtype=np.int64)
+    owner = np.asarray(owner)
+    # each pair tests both ways: node (column 0) against the particle of node (column 1)
+    node = np.concatenate([pairs[:, 0], pairs[:, 1]])
+    near = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    # one (node, particle) test is enough: keep the closest partner node of that particle
+    d = minimum_image(x[node] - x[near], box)
+    dist = np.einsum("ij,ij->i", d, d)
+    key = node * (len(rings) + 1) + owner[near]
+    order = np.lexsort((dist, key))
+    first = np.ones(order.size, dtype=bool)
+    first[1:] = key[order[1:]] != key[order[:-1]]
+    pick = order[first]
+    node, near, d = node[pick], near[pick], d[pick]
+    inside = np.zeros(node.size, dtype=bool)
+    target = owner[near]
+    for k in np.unique(target):
+        sel = np.flatnonzero(target == k)
+        inside[sel] = points_in_polygon(x[near[sel]] + d[sel], x[rings[k]])
+    return np.unique(node[inside])
