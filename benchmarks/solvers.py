@@ -261,6 +261,10 @@ def main(argv=None) -> int:
     return 0
 
 
+def _time_to(history, level: float):
+    return next((t for t, r in history if r <= level), None)
+
+
 def write_report(results: dict, out: Path, budget: float) -> None:
     import matplotlib
 
@@ -268,25 +272,29 @@ def write_report(results: dict, out: Path, budget: float) -> None:
     import matplotlib.pyplot as plt
 
     atol = CONFIG.atol
-    lines = [f"Start: equilibrium of N = 16, NΩ = 1/133, seed 1 at Π ≈ {PRESSURE} NkT; target "
-             f"‖∇E‖₂ ≤ {atol:g}; budget {budget:g} s per method; machine {platform.node()}.", "",
-             "| start | method | time to tolerance (s) | wall (s) | ‖∇E‖ reached | energy "
-             "evals | gradient evals | E − E_newton | time / newton |",
-             "|---|---|---|---|---|---|---|---|---|"]
+    levels = [1e-3, 1e-5, 1e-7, atol]
+    head = " | ".join(f"t(‖∇E‖ ≤ {v:g}) s" for v in levels)
+    lines = [f"Start: equilibrium of N = 16, NΩ = 1/133, seed 1 at Π ≈ {PRESSURE} NkT; "
+             f"budget {budget:g} s per method; machine {platform.node()}. Times are wall "
+             "seconds until the residual first drops below each level ('—': not within the "
+             "budget); the ratio column is the time to the last level reached by the method "
+             "over Newton's time to the same level.", "",
+             f"| start | method | {head} | ‖∇E‖ reached | energy evals | gradient evals "
+             "| E − E_newton | ratio to newton |",
+             "|---|---|" + "---|" * len(levels) + "---|---|---|---|---|"]
     fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.8))
     for ax, (case, by_method) in zip(np.atleast_1d(axes), results.items(), strict=True):
         ref = by_method["newton"]
-        t_ref = ref["time_to_tol_s"] or ref["wall_s"]
+        t_ref = [_time_to(ref["history"], v) for v in levels]
         for name, r in by_method.items():
-            t = r["time_to_tol_s"]
-            ratio = f"{t / t_ref:.3g}" if t is not None else f"> {r['wall_s'] / t_ref:.3g}"
+            times = [_time_to(r["history"], v) for v in levels]
+            cells = " | ".join("—" if t is None else f"{t:.3g}" for t in times)
+            last = max((i for i, t in enumerate(times) if t is not None), default=None)
+            ratio = ("—" if last is None or t_ref[last] is None
+                     else f"{times[last] / max(t_ref[last], 1e-9):.3g} (at {levels[last]:g})")
             lines.append(
-                f"| {case} | {name} | {t:.3g} | {r['wall_s']:.3g} | {r['residual']:.2e} | "
-                f"{r['energy_evals']} | {r['gradient_evals']} | "
-                f"{r['energy'] - ref['energy']:.2e} | {ratio} |" if t is not None else
-                f"| {case} | {name} | not reached | {r['wall_s']:.3g} | {r['residual']:.2e} | "
-                f"{r['energy_evals']} | {r['gradient_evals']} | "
-                f"{r['energy'] - ref['energy']:.2e} | {ratio} |")
+                f"| {case} | {name} | {cells} | {r['residual']:.2e} | {r['energy_evals']} | "
+                f"{r['gradient_evals']} | {r['energy'] - ref['energy']:.2e} | {ratio} |")
             h = np.array(r["history"])
             if h.size:
                 ax.loglog(np.maximum(h[:, 0], 1e-3), h[:, 1], label=name)

@@ -186,6 +186,11 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--seed", type=int, default=d["seed"].default, help="species assignment / jitter seed")
     arg("--n-omega", default="1/133", help="cross-links per solvent volume NΩ (e.g. 1/133)")
     arg("--chi", default="0", help="Flory χ (default 0)")
+    arg("--ratio", type=float, default=d["ratio"].default,
+        help="dry radius ratio large/small (default %(default)s)")
+    arg("--clearance", type=float, default=d["clearance"].default,
+        help="initial gap between swollen grid neighbours, in contact cut-offs "
+             "(default %(default)s)")
     arg("--target-pressure", default=None, help="stop at Π ≥ this (NkT); default 4")
     arg("--target-phi", default=None, help="stop at φ ≥ this instead")
     arg("--surface-spacing", type=float, default=d["surface_spacing"].default,
@@ -236,7 +241,8 @@ def _run_compress(args: argparse.Namespace) -> int:
     try:
         config = PackingConfig(
             n=args.n, seed=args.seed, n_omega=_number(args.n_omega, "--n-omega"),
-            chi=_number(args.chi, "--chi"), surface_spacing=args.surface_spacing,
+            chi=_number(args.chi, "--chi"), ratio=args.ratio, clearance=args.clearance,
+            surface_spacing=args.surface_spacing,
             interior_spacing=args.interior_spacing, degree=args.degree,
             contact_range=args.contact_range, contact_strength=args.contact_strength,
             contact_exponent=args.contact_exponent, cutoff=args.cutoff, atol=args.atol,

@@ -100,7 +100,7 @@ class ContactItem:
         """Surface nodes (gathered numbering) inside another particle (:mod:`overlap`)."""
         if self._penetrating is None:
             self._penetrating = overlap.penetrating_nodes(
-                self.x, self.owner, self.rings, self.nlist.pairs, self.box
+                self.x, self.owner, self.rings, self.nlist.pairs, self.box, within=self.law.rc
             )
         return self._penetrating
 

@@ -25,9 +25,10 @@ def run_dir(out: Path, n: int, n_omega: str, seed: int) -> Path:
 
 
 def launch(out: Path, n: int, n_omega: str, seed: int, target_pressure: float,
-           extra: Sequence[str] = ()) -> Path:
-    """Run (or resume, or skip if completed) one compression; returns its directory."""
-    path = run_dir(out, n, n_omega, seed)
+           extra: Sequence[str] = (), name: str | None = None) -> Path:
+    """Run (or resume, or skip if completed) one compression; returns its directory
+    (``out/name``, by default named after n, NΩ and seed). ``extra``: more CLI options."""
+    path = run_dir(out, n, n_omega, seed) if name is None else Path(out) / name
     status = None
     if (path / "run.json").exists():
         status = json.loads((path / "run.json").read_text()).get("status")

@@ -60,8 +60,12 @@ def penetrating_nodes(
     rings: list[NDArray[np.int64]],
     pairs: ArrayLike,
     box: ArrayLike,
+    within: float = np.inf,
 ) -> NDArray[np.int64]:
-    """Indices of nodes lying inside a particle other than their own (sorted, unique)."""
+    """Indices of nodes lying inside a particle other than their own (sorted, unique).
+
+    Only pairs closer than ``within`` are candidates: a node that has just crossed a surface
+    is within a surface spacing of one of its nodes, far inside the contact cut-off."""
     x = np.asarray(x, dtype=float)
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if pairs.size == 0:
@@ -70,18 +74,20 @@ def penetrating_nodes(
     # each pair tests both ways: node (column 0) against the particle of node (column 1)
     node = np.concatenate([pairs[:, 0], pairs[:, 1]])
     near = np.concatenate([pairs[:, 1], pairs[:, 0]])
-    # one (node, particle) test is enough: keep the closest partner node of that particle
     d = minimum_image(x[node] - x[near], box)
-    dist = np.einsum("ij,ij->i", d, d)
+    close = np.einsum("ij,ij->i", d, d) < within * within
+    node, near, d = node[close], near[close], d[close]
+    # one test per (node, particle): any partner of that particle gives the same image of
+    # x_i (a particle spans less than half the cell)
     key = node * (len(rings) + 1) + owner[near]
-    order = np.lexsort((dist, key))
-    first = np.ones(order.size, dtype=bool)
-    first[1:] = key[order[1:]] != key[order[:-1]]
-    pick = order[first]
+    _, pick = np.unique(key, return_index=True)
     node, near, d = node[pick], near[pick], d[pick]
-    inside = np.zeros(node.size, dtype=bool)
     target = owner[near]
-    for k in np.unique(target):
-        sel = np.flatnonzero(target == k)
-        inside[sel] = points_in_polygon(x[near[sel]] + d[sel], x[rings[k]])
+    order = np.argsort(target, kind="stable")
+    bounds = np.searchsorted(target[order], np.arange(len(rings) + 1))
+    inside = np.zeros(node.size, dtype=bool)
+    for k in range(len(rings)):
+        sel = order[bounds[k]:bounds[k + 1]]
+        if sel.size:
+            inside[sel] = points_in_polygon(x[near[sel]] + d[sel], x[rings[k]])
     return np.unique(node[inside])

@@ -74,37 +74,48 @@ def _validate_target(config: PackingConfig, control: CompressionControl) -> None
 
 def _escape_saddle(model: PackingModel) -> None:
     """Step along the lowest Hessian eigenmode, to the side of lower energy; the largest nodal
-    move is a tenth of the contact range (enough to leave the saddle, not to jump a facet)."""
+    move is a tenth of the contact range (enough to leave the saddle, not to jump a facet),
+    halved while both sides leave the domain (J ≤ 1 or interpenetration)."""
     _, mode = model.solver.lowest_mode()
     amp = model.comm.allreduce(float(np.abs(mode.array).max(initial=0.0)), MPI.MAX)
-    step = mode.array / max(amp, 1e-300) * 0.1 * model.law.R
+    direction = mode.array / max(amp, 1e-300)
     u0 = model.u.x.array.copy()
-    n_own = step.size
-    trials = []
-    for sign in (1.0, -1.0):
-        trial = u0.copy()
-        trial[:n_own] += sign * step
-        model.set_state(trial, model.box)
-        trials.append((model.solver.energy(), sign))
-    sign = min(trials)[1]
-    trial = u0.copy()
-    trial[:n_own] += sign * step
-    model.set_state(trial, model.box)
+    n_own = direction.size
+    for halvings in range(8):
+        step = direction * 0.1 * model.law.R * 0.5**halvings
+        trials = []
+        for sign in (1.0, -1.0):
+            trial = u0.copy()
+            trial[:n_own] += sign * step
+            model.set_state(trial, model.box)
+            trials.append((model.solver.energy(), sign))
+        energy, sign = min(trials)
+        if np.isfinite(energy):
+            trial = u0.copy()
+            trial[:n_own] += sign * step
+            model.set_state(trial, model.box)
+            return
+    model.set_state(u0, model.box)  # no admissible move: stay (the caller cuts the step)
 
 
 def _relax(model: PackingModel, retries: int):
-    """Equilibrate to a local minimum. A converged saddle, or a solve that stalled on negative
-    curvature (the modified Newton step barely moves along an unstable direction whose
-    gradient is tiny), is left along the lowest eigenmode and relaxed again."""
+    """Equilibrate to a local minimum. A converged saddle is left along the lowest eigenmode
+    and relaxed again (up to ``retries`` times). A solve that stalled on negative curvature
+    (the modified Newton step barely moves along an unstable direction whose gradient is
+    tiny) gets one such escape: if that fails too, the state is unstable under this step
+    (e.g. a surface about to crease) and the caller cuts the step back."""
     iterations = 0
+    stalled = 0
     for attempt in range(retries + 1):
         result = model.equilibrate()
         iterations += result.iterations
         negative = model.negative_eigenvalues() if result.converged else -1
         if result.converged and negative == 0:
             break
-        if not result.converged and result.negative_curvature == 0:
-            break  # a failure not caused by an unstable direction: let the caller cut back
+        if not result.converged:
+            stalled += 1
+            if result.negative_curvature == 0 or stalled > 1:
+                break
         if attempt < retries:
             _escape_saddle(model)
     return result, negative, iterations

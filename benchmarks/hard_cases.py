@@ -1,0 +1,125 @@
+"""Hard cases of the packing engine, each a pass/fail row with its figures.
+
+Small packings (N = 9, default resolution unless stated) so that the whole table runs in
+minutes; every run is a ``hydrogel-dolfinx compress`` process (resumable, skipped when done):
+
+* high pressure: Π = 10, 20, 30 NkT for NΩ = 1/20, 1/133, 1/754 — one run per NΩ to
+  Π = 30; the row passes at the levels the run reaches without a failed step;
+* large clearance: free-swollen particles 10 cut-offs apart at the start (default 3);
+* rattlers: size ratio 2 (default 1.4), so small particles can end up caged, not loaded;
+* large steps: initial and largest compression step and pressure cap 4× the default;
+* χ = 0.5 (NΩ = 1/133): a poorer solvent, J0 = 4.15 instead of 8.99;
+* a strong shear step, ε = 1e-2, on the final state of the NΩ = 1/133 run, against ε = 1e-4.
+
+A core–shell particle needs a second material region inside each disk (an inner circle in
+the mesh and per-cell NΩ); the model has one material per packing, so that row reports
+"not built".
+
+    python benchmarks/hard_cases.py [--report-only]
+"""
+
+# isort: off
+import hydrogel_dolfinx  # noqa: F401
+
+# isort: on
+import argparse
+import platform
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+
+from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_step
+from hydrogel_dolfinx.ensemble import launch, load_run
+from hydrogel_dolfinx.model import PackingModel
+
+OUT = Path("benchmarks/output/hard_cases")
+N_SIDE = 3
+
+CASES = {
+    # name: (n_omega, target Π, extra CLI options, what it tests)
+    "pressure_1_20": ("1/20", 30.0, [], "Π up to 30, NΩ = 1/20 (J → 1)"),
+    "pressure_1_133": ("1/133", 30.0, [], "Π up to 30, NΩ = 1/133"),
+    "pressure_1_754": ("1/754", 30.0, [], "Π up to 30, NΩ = 1/754"),
+    "clearance_10": ("1/133", 4.0, ["--clearance", "10"], "first contact from clearance 10 rc"),
+    "rattlers": ("1/133", 4.0, ["--ratio", "2.0"], "size ratio 2: rattlers"),
+    "steps_4x": ("1/133", 6.0, ["--step", "0.04", "--max-step", "0.2",
+                                "--max-pressure-step", "2.0"], "steps 4× the default"),
+    "chi_0.5": ("1/133", 4.0, ["--chi", "0.5"], "χ = 0.5"),
+}
+
+
+def run_all() -> None:
+    for name, (n_omega, target, extra, _) in CASES.items():
+        launch(OUT / "runs", N_SIDE, n_omega, 1, target,
+               extra=[*extra, "--snapshots", ""], name=name)
+
+
+def strong_shear(path: Path) -> dict:
+    """μ by the strain step at ε = 1e-2 and 1e-4 on the final state of a run."""
+    model = PackingModel.from_run(path, comm=MPI.COMM_SELF)
+    out = {}
+    for eps in (1e-4, 1e-2):
+        try:
+            r = shear_modulus_step(PackingStrain(model), eps)
+            out[eps] = (r.mu, r.iterations)
+        except RuntimeError as err:
+            out[eps] = (float("nan"), str(err))
+    return out
+
+
+def report() -> Path:
+    lines = [f"N = {N_SIDE ** 2}, seed 1; machine {platform.node()}.", "",
+             "| case | tests | status | steps | Π reached | φ reached | max SNES its | "
+             "neg. eigenvalues | wall (s) | result |", "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, (_, _, _, what) in CASES.items():
+        path = OUT / "runs" / name
+        if not (path / "compression.csv").exists():
+            lines.append(f"| {name} | {what} | not run | | | | | | | |")
+            continue
+        run = load_run(path)
+        c = run["columns"]
+        P = c["pressure"]
+        reached = float(np.nanmax(P))
+        if name.startswith("pressure"):
+            verdict = ", ".join(f"Π = {lvl:g}: {'pass' if reached >= lvl else 'FAIL'}"
+                                for lvl in (10, 20, 30))
+        else:
+            verdict = "pass" if run["status"] == "completed" else "FAIL"
+        extra = ""
+        if name == "rattlers":
+            jam = run["info"].get("jamming", {})
+            extra = f" ({jam.get('n_rattlers', '?')} rattlers at jamming)"
+        lines.append(
+            f"| {name} | {what} | {run['status']} | {P.size} | {reached:.3g} | "
+            f"{np.nanmax(c['phi']):.4f} | {int(np.nanmax(c['snes_iterations']))} | "
+            f"{int(np.nanmax(c['negative_eigenvalues']))} | "
+            f"{run['info'].get('wall_s', float('nan')):.0f} | {verdict}{extra} |")
+    base = OUT / "runs" / "pressure_1_133"
+    if (base / "checkpoint.npz").exists():
+        s = strong_shear(base)
+        (mu4, _), (mu2, it2) = s[1e-4], s[1e-2]
+        ok = np.isfinite(mu2)
+        lines.append(f"| shear_eps_1e-2 | strain step ε = 1e-2 on the last NΩ = 1/133 state | "
+                     f"{'converged' if ok else 'failed'} | | | | {it2} | | | μ(1e-2) = "
+                     f"{mu2:.4f} vs μ(1e-4) = {mu4:.4f} ({'pass' if ok else 'FAIL'}) |")
+    lines.append("| core_shell | NΩ = 1/20 core in an NΩ = 1/754 shell | not built | | | | | | "
+                 "| one material per packing in the model |")
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / "hard_cases.md"
+    path.write_text("\n".join(lines) + "\n")
+    return path
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--report-only", action="store_true")
+    a = p.parse_args(argv)
+    if not a.report_only:
+        run_all()
+    print(report())
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
