@@ -17,7 +17,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["run_dir", "launch", "load_run", "bin_by_pressure", "write_binned"]
+__all__ = ["run_dir", "launch", "load_run", "bin_by_pressure", "tangent_states", "write_binned"]
 
 
 def run_dir(out: Path, n: int, n_omega: str, seed: int) -> Path:
@@ -62,8 +62,24 @@ def load_run(path: Path) -> dict:
     return {"info": info, "config": cfg, "columns": columns, "status": info.get("status")}
 
 
-def bin_by_pressure(runs: Sequence[dict], edges: np.ndarray, key: str = "mu_step") -> list[dict]:
-    """Per NΩ and Π bin: mean, standard error (σ/√n) and count of ``key``."""
+def tangent_states(columns: dict, agree: float = 0.05) -> np.ndarray:
+    """States where μ is a tangent modulus: both routes finite and within ``agree`` (relative)
+    of each other. Near a fold of the equilibrium branch the ε-step can set off a
+    rearrangement (its μ then measures that event) and the linear response diverges; those
+    states are left out of the statistics and counted (``excluded``)."""
+    step, lin = columns.get("mu_step"), columns.get("mu_linear")
+    if step is None or lin is None:
+        return np.zeros(columns["pressure"].shape, dtype=bool)
+    ok = np.isfinite(step) & np.isfinite(lin)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ok &= np.abs(step - lin) <= agree * np.maximum(np.abs(lin), 1e-12)
+    return ok
+
+
+def bin_by_pressure(runs: Sequence[dict], edges: np.ndarray, key: str = "mu_step",
+                    agree: float = 0.05) -> list[dict]:
+    """Per NΩ and Π bin: mean, standard error (σ/√n) and count of ``key`` over the tangent
+    states (:func:`tangent_states`), and how many measured states were excluded."""
     out = []
     by_material: dict[float, list[dict]] = {}
     for run in runs:
@@ -73,8 +89,10 @@ def bin_by_pressure(runs: Sequence[dict], edges: np.ndarray, key: str = "mu_step
         values = np.concatenate([
             g["columns"].get(key, np.full(g["columns"]["pressure"].shape, np.nan))
             for g in group])
+        tangent = np.concatenate([tangent_states(g["columns"], agree) for g in group])
         for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-            sel = (P >= lo) & (P < hi) & np.isfinite(values)
+            in_bin = (P >= lo) & (P < hi) & np.isfinite(values)
+            sel = in_bin & tangent
             v = values[sel]
             out.append({
                 "n_omega": n_omega, "pressure_lo": lo, "pressure_hi": hi,
@@ -82,6 +100,7 @@ def bin_by_pressure(runs: Sequence[dict], edges: np.ndarray, key: str = "mu_step
                 "mean": float(v.mean()) if v.size else np.nan,
                 "stderr": float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else np.nan,
                 "count": int(v.size),
+                "excluded": int(np.count_nonzero(in_bin & ~tangent)),
                 "runs": len(group),
             })
     return out

@@ -9,7 +9,10 @@ the domain (the last accepted state is restored), grown ×1.5 after an easy step
 so that Π does not jump by more than ``max_pressure_step`` (extrapolated from the last two
 states) and the target is not overshot. Every accepted state is an equilibrium (SNES reason
 > 0 at the configured ``atol``) whose Hessian has no negative eigenvalue beyond the rigid
-modes; a saddle is perturbed (seeded) and relaxed again.
+modes; a saddle is perturbed (seeded) and relaxed again. Where even tiny steps fail, the
+branch of equilibria has ended (a fold: the packing must rearrange); one relaxation with a
+ten-fold iteration budget then follows the event to the next minimum, and the row is marked
+``rearrangement = 1``.
 """
 
 from __future__ import annotations
@@ -29,6 +32,13 @@ from .model import PackingModel
 from .solver import DomainError
 
 __all__ = ["CompressionControl", "compress", "snapshot_name"]
+
+
+# a step that still fails at or below this many min_step is taken as the end of a branch of
+# equilibria: one relaxation with this iteration budget then carries the packing through the
+# rearrangement (module constants, not run parameters: runs saved before them still resume)
+REARRANGEMENT_STEPS = 4
+REARRANGEMENT_ITERATIONS = 400
 
 
 @dataclass(frozen=True)
@@ -153,7 +163,10 @@ def compress(
         delta = ctrl["delta"]
     run.update_json(mesh=model.statistics(), status="running")
     saved_names = run.snapshot_names()
-    pending = sorted(float(p) for p in snapshots if snapshot_name(p) not in saved_names)
+    # on resume, values already passed without a snapshot stay without one
+    passed = rows[-1]["phi"] if rows else -np.inf
+    pending = sorted(float(p) for p in snapshots
+                     if snapshot_name(p) not in saved_names and float(p) > passed)
     say = log if (log is not None and comm.rank == 0) else (lambda *_: None)
 
     bar = None
@@ -174,7 +187,7 @@ def compress(
             bar.set_postfix(phi=f"{row['phi']:.3f}", step=row["step"])
             bar.refresh()
 
-    def accept(result, negative, iterations, wall, next_delta, step_used):
+    def accept(result, negative, iterations, wall, next_delta, step_used, rearranged=False):
         row = {"step": len(rows)}
         row.update(model.measure())
         row.update(
@@ -183,6 +196,7 @@ def compress(
             residual_norm=result.residual_norm,
             negative_eigenvalues=negative,
             step_delta=step_used,
+            rearrangement=int(rearranged),
             wall_s=wall,
         )
         row.update(_shear_columns(model, row, control))
@@ -215,6 +229,7 @@ def compress(
         advance_bar(rows[-1])
 
     status = "completed"
+    long_tried = False  # one long relaxation per accepted state
     while not _reached(rows[-1], control):
         if len(rows) > control.max_steps:
             status = "stopped: max_steps"
@@ -230,6 +245,24 @@ def compress(
             ok = result.converged and negative == 0
         except DomainError:
             ok, result = False, None
+        rearranged = False
+        if not ok and step <= REARRANGEMENT_STEPS * control.min_step and not long_tried:
+            long_tried = True
+            # even tiny steps fail: the branch of equilibria ends here (a fold), and the
+            # packing must rearrange — relax through the event with a larger budget
+            say(f"  rearrangement at δ = {step:.3g}: relaxing up to "
+                f"{REARRANGEMENT_ITERATIONS} iterations")
+            model.set_state(u_prev, box_prev)
+            model.deform_affine([s, s])
+            budget, model.solver.max_it = model.solver.max_it, REARRANGEMENT_ITERATIONS
+            try:
+                result, negative, more = _relax(model, control.saddle_retries)
+                iterations += more
+                ok = rearranged = result.converged and negative == 0
+            except DomainError:
+                ok, result = False, None
+            finally:
+                model.solver.max_it = budget
         if not ok:
             model.set_state(u_prev, box_prev)
             delta = 0.5 * step
@@ -239,11 +272,13 @@ def compress(
                 status = "failed: step below min_step"
                 break
             continue
-        next_delta = delta
+        next_delta = control.step if rearranged else delta  # a new branch: start afresh
         if iterations <= control.easy_iterations:
             next_delta = min(1.5 * delta, control.max_step)
-        accept(result, negative, iterations, time.perf_counter() - t0, next_delta, step)
+        accept(result, negative, iterations, time.perf_counter() - t0, next_delta, step,
+               rearranged)
         delta = next_delta
+        long_tried = False
     if bar is not None:
         bar.close()
     run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))

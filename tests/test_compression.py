@@ -52,7 +52,7 @@ def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
 def _cli(out, *extra):
     return [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", "2", "--seed", "2",
             "--n-omega", "1/20", "--target-phi", "1.35", "--out", str(out), "--quiet",
-            "--no-progress", *extra]
+            "--no-progress", "--snapshots", "1.1,1.3", *extra]
 
 
 def _checkpoint_rows(path: Path) -> int:
@@ -95,6 +95,20 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
             if key.endswith("wall_s"):  # timings differ, states must not
                 continue
             assert a[key] == b[key], (key, a[key], b[key])  # bit-identical states
+    # snapshots: the resumed run keeps the ones saved before the kill and adds the later
+    # ones; none is written for a φ passed before it resumed
+    import json
+
+    def snaps(run):
+        out = {}
+        for f in sorted((tmp_path / run / "snapshots").glob("*.npz")):
+            with np.load(f) as d:
+                out[f.stem] = json.loads(str(d["row"]))["step"]
+        return out
+
+    assert snaps("full") == {"phi_1.100": snaps("full")["phi_1.100"],
+                             "phi_1.300": snaps("full")["phi_1.300"]}
+    assert snaps("cut").items() <= snaps("full").items()
 
 
 @pytest.mark.parallel
