@@ -31,7 +31,7 @@ from .jamming import jam_disks
 from .model import PackingModel
 from .solver import DomainError
 
-__all__ = ["CompressionControl", "compress", "snapshot_name"]
+__all__ = ["CompressionControl", "compress", "snapshot_name", "snapshots_at"]
 
 
 # a step that still fails at or below this many min_step is taken as the end of a branch of
@@ -335,3 +335,20 @@ def _format_row(row: dict) -> str:
         f"SNES {row['snes_iterations']:3d}  neg {row['negative_eigenvalues']}  "
         f"{row['wall_s']:.2f} s"
     )
+
+
+def snapshots_at(config: PackingConfig, phis, out, *, comm: MPI.Comm = MPI.COMM_WORLD,
+                 **control) -> list:
+    """Paths of the snapshots at each φ of ``phis`` of the run in ``out``: compressed (or
+    resumed) to ``max(phis)`` if any is missing, reused as they are otherwise. ``control``:
+    more :class:`CompressionControl` fields (e.g. ``max_step``, to land close to each φ)."""
+    from pathlib import Path
+
+    out = Path(out)
+    paths = [out / "snapshots" / f"{snapshot_name(p)}.npz" for p in phis]
+    if not comm.bcast(all(p.exists() for p in paths), root=0):
+        ctrl = CompressionControl(target_pressure=None, target_phi=max(phis), shear_eps=None,
+                                  **control)
+        compress(config, ctrl, out, resume=comm.bcast((out / "run.json").exists(), root=0),
+                 comm=comm, progress=False, snapshots=list(phis))
+    return paths

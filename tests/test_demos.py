@@ -11,7 +11,8 @@ DEMOS = Path(__file__).resolve().parents[1] / "demos"
 
 
 @pytest.mark.parallel
-@pytest.mark.parametrize("name", ["compress.py", "shear_modulus.py"])
+@pytest.mark.parametrize("name", ["compress.py", "shear_modulus.py", "local_pressure.py",
+                                  "facet_slip.py", "facet_angles.py"])
 def test_demo_runs(name, tmp_path_factory, monkeypatch):
     comm = MPI.COMM_WORLD
     out = comm.bcast(str(tmp_path_factory.mktemp("demo")) if comm.rank == 0 else None)
