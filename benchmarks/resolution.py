@@ -40,20 +40,20 @@ LEVELS = (2.0, 6.0)
 QUANTITIES = ("phi", "mu_step", "skin_fraction")
 
 # name -> extra CLI options
-VARIANTS = {
+VARIANTS = {  # in the order they run: the cheap and most informative first
     "h0.15": ["--surface-spacing", "0.15", "--contact-range", "6"],
     "h0.10": ["--surface-spacing", "0.1", "--contact-range", "6"],
     "h0.07": ["--surface-spacing", "0.07", "--contact-range", "6"],
     "h0.05": ["--surface-spacing", "0.05", "--contact-range", "6"],
-    "P2_h0.10": ["--surface-spacing", "0.1", "--contact-range", "6", "--degree", "2"],
-    "uniform_h0.10": ["--surface-spacing", "0.1", "--contact-range", "6",
-                      "--interior-spacing", "0.1"],
     "V0x0.1": ["--contact-strength", "0.1"],
     "V0x10": ["--contact-strength", "10"],
     "a8": ["--contact-exponent", "8"],
     "a16": ["--contact-exponent", "16"],
     "rc1.25": ["--cutoff", "1.25"],
     "rc2.0": ["--cutoff", "2.0"],
+    "uniform_h0.10": ["--surface-spacing", "0.1", "--contact-range", "6",
+                      "--interior-spacing", "0.1"],
+    "P2_h0.10": ["--surface-spacing", "0.1", "--contact-range", "6", "--degree", "2"],
 }
 SPACING = {"h0.15": 0.15, "h0.10": 0.10, "h0.07": 0.07, "h0.05": 0.05}
 REFERENCE = "h0.05"

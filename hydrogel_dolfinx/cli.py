@@ -213,6 +213,8 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--snapshots", default="1.5,1.73,1.9,2.1",
         help="keep the first state past each of these φ in OUT/snapshots (comma list, "
              "'' for none)")
+    arg("--fields", action="store_true",
+        help="write every state (element pressure, particle) to OUT/fields/*.pvd for ParaView")
     arg("--resume", action="store_true", help="continue the run saved in --out")
     arg("--quiet", action="store_true", help="no per-step lines (progress bar only)")
     arg("--no-progress", action="store_true", help="no progress bar")
@@ -258,7 +260,8 @@ def _run_compress(args: argparse.Namespace) -> int:
     log = None if args.quiet else print
     try:
         rows = compress(config, control, args.out, resume=args.resume, comm=comm,
-                        progress=not args.no_progress, log=log, snapshots=snapshots)
+                        progress=not args.no_progress, log=log, snapshots=snapshots,
+                        fields=args.fields)
     except ValueError as err:  # bad target or an --out/--resume conflict, found before work
         raise UsageError(_option_name(str(err))) from None
     if comm.rank == 0:

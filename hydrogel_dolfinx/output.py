@@ -11,9 +11,10 @@ dofs, the edge dofs are not shown.
 
 Format, chosen by the suffix of ``path``:
 
-* ``.pvd``: DOLFINx's ``VTKFile``: a ``.pvd`` index (written on :meth:`FieldWriter.close`),
-  per step a ``.pvtu`` with one ASCII ``.vtu`` piece per rank. Read by ParaView, PyVista and
-  :func:`read_back` (meshio 5.3 rejects DOLFINx's VTU version 2.2).
+* ``.pvd``: DOLFINx's ``VTKFile``: a ``.pvd`` index, per step a ``.pvtu`` with one ASCII
+  ``.vtu`` piece per rank. The index is rewritten (atomically) after every step, so a run
+  killed mid-series still leaves a readable series of the steps it wrote. Read by ParaView,
+  PyVista and :func:`read_back` (meshio 5.3 rejects DOLFINx's VTU version 2.2).
 * ``.bp``: DOLFINx's ``VTXWriter`` (ADIOS2, mesh rewritten at every step, DG0 as cell data
   next to P1 point data). Compact and read by ParaView, but the VTK wheels behind PyVista and
   meshio have no ADIOS2 reader, so :func:`read_back` cannot check it.
@@ -81,6 +82,7 @@ class FieldWriter:
         self._out: dict[str, fem.Function] = {}
         self._writer = None
         self.steps = 0
+        self._times: list[float] = []
 
     # -- geometry and fields ---------------------------------------------------------------
     def _update_geometry(self) -> None:
@@ -137,7 +139,22 @@ class FieldWriter:
             self._writer.write(float(t))
         else:
             self._writer.write_function(functions, float(t))
+            self._times.append(float(t))
+            self._write_index()
         self.steps += 1
+
+    def _write_index(self) -> None:
+        """The ``.pvd`` collection as VTKFile writes it on close (``<stem>NNNNNN.pvtu``)."""
+        if self.comm.rank != 0:
+            return
+        from .io import atomic_write_bytes
+
+        stem = self.path.stem
+        sets = "".join(f'    <DataSet timestep="{t!r}" part="0" file="{stem}{i:06d}.pvtu" />\n'
+                       for i, t in enumerate(self._times))
+        text = ('<?xml version="1.0"?>\n<VTKFile type="Collection" version="1.0">\n'
+                f"  <Collection>\n{sets}  </Collection>\n</VTKFile>\n")
+        atomic_write_bytes(self.path, text.encode())
 
     def close(self) -> None:
         if self._writer is not None:

@@ -26,9 +26,11 @@ from mpi4py import MPI
 
 from .analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
 from .config import PackingConfig
+from .fields import local_fields
 from .io import RunDirectory
 from .jamming import jam_disks
 from .model import PackingModel
+from .output import FieldWriter
 from .solver import DomainError
 
 __all__ = ["CompressionControl", "compress", "snapshot_name", "snapshots_at"]
@@ -141,11 +143,15 @@ def compress(
     progress: bool = True,
     log=None,
     snapshots=(),
+    fields: bool = False,
 ) -> list[dict]:
     """Run (or resume) a compression; returns the rows of ``compression.csv``.
 
     ``snapshots``: φ values; the first accepted state at or past each is kept as
-    ``snapshots/phi_<φ>.npz`` (outputs only: they do not enter the run's parameters)."""
+    ``snapshots/phi_<φ>.npz`` (outputs only: they do not enter the run's parameters).
+    ``fields``: also write every accepted state, in the current configuration with the element
+    pressure and particle index, to the ParaView series ``fields/states_<first row>.pvd``
+    (time = row number; a resumed run starts a new series at its first new row)."""
     _validate_target(config, control)
     # every rank must take the same branch (a rank testing the folder itself could see the
     # run.json that rank 0 has just written, and wait for a checkpoint that never comes)
@@ -162,6 +168,9 @@ def compress(
         model.scatter_state(X, u, box)
         delta = ctrl["delta"]
     run.update_json(mesh=model.statistics(), status="running")
+    writer = None
+    if fields:
+        writer = FieldWriter(run.path / "fields" / f"states_{len(rows):05d}.pvd", model)
     saved_names = run.snapshot_names()
     # on resume, values already passed without a snapshot stay without one
     passed = rows[-1]["phi"] if rows else -np.inf
@@ -204,6 +213,8 @@ def compress(
         X, u = model.gather_state()
         # the checkpoint holds the controller as the next step will use it
         run.save(X, u, model.box, rows, {"delta": next_delta})
+        if writer is not None:
+            writer.write(row["step"], local_fields(model))
         for phi in pending:
             if row["phi"] >= phi:
                 run.save_snapshot(snapshot_name(phi), X, u, model.box, row)
@@ -281,6 +292,8 @@ def compress(
         long_tried = False
     if bar is not None:
         bar.close()
+    if writer is not None:
+        writer.close()
     run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))
     if status != "completed":
         raise RuntimeError(f"compression {status} at φ = {rows[-1]['phi']:.4f}")

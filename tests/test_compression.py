@@ -27,7 +27,7 @@ def _read(path):
 
 def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
     rows = compress(SMALL, CompressionControl(target_phi=1.6), tmp_path / "run",
-                    comm=MPI.COMM_SELF, progress=False, snapshots=[1.5])
+                    comm=MPI.COMM_SELF, progress=False, snapshots=[1.5], fields=True)
     phi = np.array([r["phi"] for r in rows])
     rel = np.array([r["pressure"] / r["pressure_monolith"] - 1 for r in rows])
     assert phi[-1] >= 1.6
@@ -47,6 +47,18 @@ def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
         snap = json.loads(str(f["row"]))
     first = next(r for r in rows if r["phi"] >= 1.5)
     assert snap["step"] == first["step"] and snap["phi"] == first["phi"]
+    # the ParaView series holds every accepted state; its last step carries the final state:
+    # the area average of the element pressure is the network pressure of the row
+    from hydrogel_dolfinx.output import read_back
+
+    series = tmp_path / "run" / "fields" / "states_00000.pvd"
+    assert series.read_text().count("<DataSet") == len(rows)
+    last = read_back(series)
+    p, c = last["points"], last["cells"]
+    e1, e2 = p[c[:, 1]] - p[c[:, 0]], p[c[:, 2]] - p[c[:, 0]]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    mean = np.sum(area * last["cell_data"]["pressure"]) / area.sum()
+    assert mean == pytest.approx(rows[-1]["pressure"], rel=1e-9)
 
 
 def _cli(out, *extra):
