@@ -14,7 +14,8 @@ below the differences studied). Variants:
 Errors are taken against the finest spacing (h = 0.05) and, for the spacing series, also
 estimated by Richardson extrapolation from the three finest levels (observed order p from
 the ratio of successive differences, h ratios 0.1/0.07/0.05). Wall time per run is the
-compression's own (run.json), i.e. including μ at every state.
+compression's own (run.json), including μ at every state; as these runs share the cores with
+other jobs, the cost axis of the figure is the load-independent dofs × SNES iterations.
 
     python benchmarks/resolution.py [--workers 2] [--seeds 1,2] [--report-only]
 """
@@ -88,8 +89,12 @@ def collect(seeds) -> dict:
             if not (path / "compression.csv").exists():
                 continue
             run = load_run(path)
+            its = run["columns"]["snes_iterations"]
             entry = {"status": run["status"], "wall_s": run["info"].get("wall_s", np.nan),
-                     "dofs": run["info"].get("mesh", {}).get("dofs", np.nan)}
+                     "dofs": run["info"].get("mesh", {}).get("dofs", np.nan),
+                     # load-independent cost: dofs × SNES iterations of the compression
+                     "work": float(np.nansum(its)) * run["info"].get("mesh", {}).get(
+                         "dofs", np.nan)}
             for level in LEVELS:
                 entry[level] = at_pressure(run, level)
             table[(name, seed)] = entry
@@ -119,19 +124,19 @@ def report(seeds) -> Path:
              f"{platform.node()}; errors relative to {REFERENCE} (same seed).", ""]
     for level in LEVELS:
         lines += [f"### At Π = {level:g} NkT", "",
-                  "| variant | seed | dofs | wall (s) | φ | μ | skin | |Δφ|/φ | |Δμ|/μ |",
-                  "|---|---|---|---|---|---|---|---|---|"]
+                  "| variant | seed | dofs | wall (s) | dofs × SNES its | φ | μ | skin | |Δφ|/φ "
+                  "| |Δμ|/μ |", "|---|---|---|---|---|---|---|---|---|---|"]
         for (name, seed), e in table.items():
             v, ref = e[level], table.get((REFERENCE, seed), {}).get(level)
             if v is None:
                 lines.append(f"| {name} | {seed} | {e['dofs']} | {e['wall_s']:.0f} | "
-                             f"not reached ({e['status']}) | | | | |")
+                             f"{e['work']:.3g} | not reached ({e['status']}) | | | | |")
                 continue
             err = ({q: abs(v[q] / ref[q] - 1) for q in ("phi", "mu_step")} if ref
                    else {"phi": np.nan, "mu_step": np.nan})
             lines.append(f"| {name} | {seed} | {e['dofs']} | {e['wall_s']:.0f} | "
-                         f"{v['phi']:.4f} | {v['mu_step']:.4f} | {v['skin_fraction']:.4f} | "
-                         f"{err['phi']:.2e} | {err['mu_step']:.2e} |")
+                         f"{e['work']:.3g} | {v['phi']:.4f} | {v['mu_step']:.4f} | "
+                         f"{v['skin_fraction']:.4f} | {err['phi']:.2e} | {err['mu_step']:.2e} |")
         # Richardson on the spacing series, per seed
         lines += ["", "| seed | quantity | h = 0.1, 0.07, 0.05 | extrapolated | order | "
                   "error of h = 0.1 | error of h = 0.05 |", "|---|---|---|---|---|---|---|"]
@@ -155,12 +160,12 @@ def report(seeds) -> Path:
                     *SPACING, "P2_h0.10", "uniform_h0.10"):
                 continue
             err = abs(v["mu_step"] / ref["mu_step"] - 1)
-            ax.loglog(e["wall_s"], max(err, 1e-6), "o" if seed == seeds[0] else "s",
+            ax.loglog(e["work"], max(err, 1e-6), "o" if seed == seeds[0] else "s",
                       color=f"C{list(VARIANTS).index(name)}",
                       label=name if seed == seeds[0] else None)
         ax.axhline(0.02, color="k", lw=0.6, ls=":")
         ax.axhline(0.005, color="k", lw=0.6, ls="--")
-        ax.set_xlabel("wall time per run (s)")
+        ax.set_xlabel("cost per run: dofs × SNES iterations")
         ax.set_ylabel(f"|μ/μ({REFERENCE}) − 1| at Π = {level:g}")
         ax.legend(fontsize=7)
     fig.tight_layout()

@@ -196,6 +196,10 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--surface-spacing", type=float, default=d["surface_spacing"].default,
         help="dry surface node spacing h (default 0.1, finer if the swelling needs it: "
              "min(0.1, R/(2 sqrt(J0))))")
+    arg("--resolution", default="default", choices=("default", "medium", "fine"),
+        help="surface spacing h = 0.1 / 0.07 / 0.05 with R = 6h, where --surface-spacing and "
+             "--contact-range are not given (μ within about 7 / 1 / 0.3 %% of converged, "
+             "benchmarks/RESULTS.md)")
     arg("--interior-spacing", type=float, default=None,
         help="interior element size (default min(0.5, 6h))")
     arg("--degree", type=int, default=1, choices=(1, 2), help="Lagrange degree of u")
@@ -233,7 +237,7 @@ def _number(value: str | None, option: str) -> float | None:
 def _run_compress(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from .config import PackingConfig
+    from .config import PackingConfig, default_resolution
     from .protocols import CompressionControl, compress
 
     target_pressure = _number(args.target_pressure, "--target-pressure")
@@ -241,12 +245,15 @@ def _run_compress(args: argparse.Namespace) -> int:
     if target_pressure is None and target_phi is None:
         target_pressure = 4.0
     try:
+        n_omega, chi = _number(args.n_omega, "--n-omega"), _number(args.chi, "--chi")
+        spacing, contact_range = default_resolution(
+            n_omega, chi, args.surface_spacing, args.contact_range, args.resolution)
         config = PackingConfig(
-            n=args.n, seed=args.seed, n_omega=_number(args.n_omega, "--n-omega"),
-            chi=_number(args.chi, "--chi"), ratio=args.ratio, clearance=args.clearance,
-            surface_spacing=args.surface_spacing,
+            n=args.n, seed=args.seed, n_omega=n_omega,
+            chi=chi, ratio=args.ratio, clearance=args.clearance,
+            surface_spacing=spacing,
             interior_spacing=args.interior_spacing, degree=args.degree,
-            contact_range=args.contact_range, contact_strength=args.contact_strength,
+            contact_range=contact_range, contact_strength=args.contact_strength,
             contact_exponent=args.contact_exponent, cutoff=args.cutoff, atol=args.atol,
         )
         control = CompressionControl(

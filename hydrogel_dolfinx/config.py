@@ -24,7 +24,7 @@ import numpy as np
 from .contact import ContactLaw
 from .monolith import free_swelling_ratio, validate_material
 
-__all__ = ["PackingConfig", "default_resolution"]
+__all__ = ["RESOLUTIONS", "PackingConfig", "default_resolution"]
 
 DEFAULT_SPACING = 0.1
 DEFAULT_RANGE_RATIO = 6.0  # R / h where h = DEFAULT_SPACING is fine enough
@@ -32,21 +32,32 @@ DEFAULT_RANGE = DEFAULT_RANGE_RATIO * DEFAULT_SPACING  # R = 0.6 (dry units)
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
 
 
-def default_resolution(n_omega, chi=0.0, surface_spacing=None, contact_range=None):
-    """(h, R/h) with the unset ones filled in: R = 0.6 and h = min(0.1, R / (2√J0)) when
-    neither is given; with one given, the other keeps R ≥ 2 √J0 h (and R/h ≥ 6)."""
+# named resolutions: the nominal dry surface spacing h, with R = 6h (benchmarks/resolution.py
+# measures μ against h at R = 6h: about 7 %, 1 % and 0.3 % from the extrapolated value for
+# these three at NΩ = 1/133)
+RESOLUTIONS = {"default": DEFAULT_SPACING, "medium": 0.07, "fine": 0.05}
+
+
+def default_resolution(n_omega, chi=0.0, surface_spacing=None, contact_range=None,
+                       resolution: str = "default"):
+    """(h, R/h) with the unset ones filled in. With neither given, ``R = 6 h₀`` for the
+    nominal spacing ``h₀`` of ``resolution`` and ``h = min(h₀, R / (2√J0))``; with one given,
+    the other keeps ``R ≥ 2 √J0 h`` (and ``R/h ≥ 6``)."""
+    if resolution not in RESOLUTIONS:
+        raise ValueError(f"resolution must be one of {sorted(RESOLUTIONS)}, got {resolution!r}")
     if surface_spacing is not None and contact_range is not None:
         return surface_spacing, contact_range
     validate_material(n_omega, chi, 2)
     stretch = float(np.sqrt(free_swelling_ratio(n_omega, chi)))
     need = MIN_SWOLLEN_SPACINGS * stretch  # smallest R/h
+    h0 = RESOLUTIONS[resolution]
     if surface_spacing is None and contact_range is None:
         if DEFAULT_RANGE_RATIO >= need:
-            return DEFAULT_SPACING, DEFAULT_RANGE_RATIO
-        return DEFAULT_RANGE / need, need
+            return h0, DEFAULT_RANGE_RATIO
+        return DEFAULT_RANGE_RATIO * h0 / need, need
     if contact_range is None:
         return surface_spacing, max(DEFAULT_RANGE_RATIO, need)
-    return DEFAULT_SPACING, contact_range
+    return h0, contact_range
 
 
 @dataclass(frozen=True)

@@ -176,3 +176,17 @@ def test_bad_input_is_rejected_before_any_work(tmp_path):
     )
     with pytest.raises(ValueError, match="overlapping particles"):
         PackingModel(SMALL, MPI.COMM_SELF, packing=overlapping)
+
+
+@pytest.mark.parametrize("name, h0", [("default", 0.1), ("medium", 0.07), ("fine", 0.05)])
+def test_resolution_presets_keep_R_6h_and_two_swollen_spacings(name, h0):
+    from hydrogel_dolfinx.config import default_resolution
+
+    for n_omega in (1 / 20, 1 / 133, 1 / 754):
+        h, c = default_resolution(n_omega, resolution=name)
+        config = PackingConfig(n_omega=n_omega, surface_spacing=h, contact_range=c)
+        assert config.contact_law.R == pytest.approx(6 * h0, rel=1e-12)  # R = 6 h0 for all
+        assert h <= h0
+        assert config.contact_law.R >= 2 * np.sqrt(config.j0) * h * (1 - 1e-12)
+    with pytest.raises(ValueError, match="resolution"):
+        default_resolution(1 / 20, resolution="ultra")
