@@ -1,7 +1,7 @@
 """Cost against the number of particles and of MPI ranks.
 
 For N = n² particles (NΩ = 1/133, default resolution, seed 1) one compression from jamming to
-Π = 1 NkT, with μ (strain step and linear response) at every state, run as its own process
+Π = 0.5 NkT, with μ (strain step and linear response) at every state, run as its own process
 (``mpiexec -n P`` for P ranks). From its table: seconds per equilibrium (per compression
 step: the relaxation after the affine step, including its inertia check), seconds per SNES
 iteration, seconds per μ (both routes), and the peak resident memory of the process (per
@@ -28,7 +28,7 @@ import numpy as np
 from hydrogel_dolfinx.ensemble import load_run
 
 OUT = Path("benchmarks/output/scaling")
-TARGET = 1.0
+TARGET = 0.5
 N_OMEGA = "1/133"
 
 
