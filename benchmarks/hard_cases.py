@@ -9,7 +9,8 @@ minutes; every run is a ``hydrogel-dolfinx compress`` process (resumable, skippe
 * rattlers: size ratio 2 (default 1.4), so small particles can end up caged, not loaded;
 * large steps: initial and largest compression step and pressure cap 4× the default;
 * χ = 0.5 (NΩ = 1/133): a poorer solvent, J0 = 4.15 instead of 8.99;
-* a strong shear step, ε = 1e-2, on the final state of the NΩ = 1/133 run, against ε = 1e-4.
+* a strong shear step, ε = 1e-2, on the final state of the large-step run (NΩ = 1/133,
+  Π ≈ 6.5 NkT), against ε = 1e-4.
 
 A core–shell particle needs a second material region inside each disk (an inner circle in
 the mesh and per-cell NΩ); the model has one material per packing, so that row reports
@@ -95,12 +96,12 @@ def report() -> Path:
             f"{np.nanmax(c['phi']):.4f} | {int(np.nanmax(c['snes_iterations']))} | "
             f"{int(np.nanmax(c['negative_eigenvalues']))} | "
             f"{run['info'].get('wall_s', float('nan')):.0f} | {verdict}{extra} |")
-    base = OUT / "runs" / "pressure_1_133"
+    base = OUT / "runs" / "steps_4x"
     if (base / "checkpoint.npz").exists():
         s = strong_shear(base)
         (mu4, _), (mu2, it2) = s[1e-4], s[1e-2]
         ok = np.isfinite(mu2)
-        lines.append(f"| shear_eps_1e-2 | strain step ε = 1e-2 on the last NΩ = 1/133 state | "
+        lines.append(f"| shear_eps_1e-2 | strain step ε = 1e-2 on the last steps_4x state | "
                      f"{'converged' if ok else 'failed'} | | | | {it2} | | | μ(1e-2) = "
                      f"{mu2:.4f} vs μ(1e-4) = {mu4:.4f} ({'pass' if ok else 'FAIL'}) |")
     lines.append("| core_shell | NΩ = 1/20 core in an NΩ = 1/754 shell | not built | | | | | | "
