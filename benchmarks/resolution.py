@@ -121,13 +121,17 @@ def report(seeds) -> Path:
 
     table = collect(seeds)
     lines = [f"N = 16, NΩ = {N_OMEGA}, seeds {', '.join(map(str, seeds))}; machine "
-             f"{platform.node()}; errors relative to {REFERENCE} (same seed).", ""]
+             f"{platform.node()}. |Δ|: the spacing series relative to {REFERENCE}, every other "
+             f"variant relative to {BASE} (the default it changes), same seed.", ""]
     for level in LEVELS:
         lines += [f"### At Π = {level:g} NkT", "",
                   "| variant | seed | dofs | wall (s) | dofs × SNES its | φ | μ | skin | |Δφ|/φ "
                   "| |Δμ|/μ |", "|---|---|---|---|---|---|---|---|---|---|"]
         for (name, seed), e in table.items():
-            v, ref = e[level], table.get((REFERENCE, seed), {}).get(level)
+            # spacing series against the finest spacing; every other variant against the
+            # default it modifies (same h), so the column is what that one change does
+            ref_name = REFERENCE if name in SPACING else BASE
+            v, ref = e[level], table.get((ref_name, seed), {}).get(level)
             if v is None:
                 lines.append(f"| {name} | {seed} | {e['dofs']} | {e['wall_s']:.0f} | "
                              f"{e['work']:.3g} | not reached ({e['status']}) | | | | |")
