@@ -111,5 +111,6 @@ def write_binned(path: Path, binned: list[dict]) -> Path:
         writer = csv.DictWriter(f, fieldnames=list(binned[0]), lineterminator="\n")
         writer.writeheader()
         for row in binned:
-            writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
+            writer.writerow({k: (repr(float(v)) if isinstance(v, float) else v)
+                             for k, v in row.items()})
     return path

@@ -27,3 +27,14 @@ def test_bins_mean_stderr_and_counts():
     assert b[1]["stderr"] == pytest.approx(np.std([0.6, 0.7, 0.5], ddof=1) / np.sqrt(3))
     assert b[1]["excluded"] == 1 and b[0]["excluded"] == 0
     assert b[0]["stderr"] != b[0]["stderr"]  # one value: no standard error (NaN)
+
+
+def test_binned_table_round_trips_as_plain_numbers(tmp_path):
+    import csv
+
+    from hydrogel_dolfinx.ensemble import write_binned
+
+    b = bin_by_pressure([run(0.05, [0.5, 0.7], [0.2, 0.3], [0.2, 0.3])], np.array([0.0, 1.0]))
+    with open(write_binned(tmp_path / "e.csv", b)) as f:
+        row = next(csv.DictReader(f))
+    assert float(row["pressure_lo"]) == 0.0 and float(row["mean"]) == pytest.approx(0.25)
