@@ -110,6 +110,13 @@ def report(sizes, ranks) -> Path:
             f"{r['status']} | {r['s_per_equilibrium']:.3g} | {r['its_per_equilibrium']:.3g} | "
             f"{r['s_per_iteration']:.3g} | {r['s_per_mu']:.3g} | {r['run_s']:.0f} | "
             f"{r['peak_rss_MB_per_rank']:.0f} |")
+    for n in sizes:
+        for p in ranks:
+            path = OUT / "runs" / f"n{n}_np{p}"
+            if (path / "run.json").exists() and (n, p) not in rows:
+                status = json.loads((path / "run.json").read_text()).get("status")
+                lines.append(f"| {n * n} | {p} | | | 0 | {status}: no state past jamming "
+                             "converged (see the run's log) | | | | | | |")
     serial = {n: r for (n, p), r in rows.items() if p == 1}
     dofs = [r["dofs"] for r in serial.values()]
     lines += ["", "Fitted exponents (time ∝ dofs^b, serial): "

@@ -234,6 +234,8 @@ def compress(
             f"{jam.n_contacts} contacts, mean overlap {jam.mean_overlap:.3g})")
         result, negative, iterations = _relax(model, control.saddle_retries)
         if not result.converged:
+            run.update_json(status="failed: first state past jamming did not converge",
+                            wall_s=time.perf_counter() - t_start)
             raise RuntimeError(f"first state past jamming did not converge: {result}")
         accept(result, negative, iterations, time.perf_counter() - t0, delta, 0.0)
     else:
