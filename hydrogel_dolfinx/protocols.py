@@ -12,7 +12,8 @@ states) and the target is not overshot. Every accepted state is an equilibrium (
 modes; a saddle is perturbed (seeded) and relaxed again. Where even tiny steps fail, the
 branch of equilibria has ended (a fold: the packing must rearrange); one relaxation with a
 ten-fold iteration budget then follows the event to the next minimum, and the row is marked
-``rearrangement = 1``.
+``rearrangement = 1``. The first FE state (every contact of the jammed disks forms at once)
+gets the same larger budget if the ordinary relaxation does not reach a minimum.
 """
 
 from __future__ import annotations
@@ -108,6 +109,15 @@ def _escape_saddle(model: PackingModel) -> None:
             model.set_state(trial, model.box)
             return
     model.set_state(u0, model.box)  # no admissible move: stay (the caller cuts the step)
+
+
+def _long_relax(model: PackingModel, retries: int):
+    """:func:`_relax` with ``REARRANGEMENT_ITERATIONS`` Newton iterations per solve."""
+    budget, model.solver.max_it = model.solver.max_it, REARRANGEMENT_ITERATIONS
+    try:
+        return _relax(model, retries)
+    finally:
+        model.solver.max_it = budget
 
 
 def _relax(model: PackingModel, retries: int):
@@ -232,8 +242,16 @@ def compress(
                                  if k not in ("centers", "box")} | {"box": jam.box.tolist()})
         say(f"rigid-disk stage: jammed at box {jam.box[0]:.4f} ({jam.steps} relaxations, "
             f"{jam.n_contacts} contacts, mean overlap {jam.mean_overlap:.3g})")
+        u_start, box_start = model.get_state()
         result, negative, iterations = _relax(model, control.saddle_retries)
-        if not result.converged:
+        if not (result.converged and negative == 0):
+            # the disks at jamming are a far start (every contact forms at once, particles
+            # rearrange): as after a fold, one relaxation with the larger budget
+            say(f"  first state: relaxing up to {REARRANGEMENT_ITERATIONS} iterations")
+            model.set_state(u_start, box_start)
+            result, negative, more = _long_relax(model, control.saddle_retries)
+            iterations += more
+        if not (result.converged and negative == 0):
             run.update_json(status="failed: first state past jamming did not converge",
                             wall_s=time.perf_counter() - t_start)
             raise RuntimeError(f"first state past jamming did not converge: {result}")
@@ -267,15 +285,12 @@ def compress(
                 f"{REARRANGEMENT_ITERATIONS} iterations")
             model.set_state(u_prev, box_prev)
             model.deform_affine([s, s])
-            budget, model.solver.max_it = model.solver.max_it, REARRANGEMENT_ITERATIONS
             try:
-                result, negative, more = _relax(model, control.saddle_retries)
+                result, negative, more = _long_relax(model, control.saddle_retries)
                 iterations += more
                 ok = rearranged = result.converged and negative == 0
             except DomainError:
                 ok, result = False, None
-            finally:
-                model.solver.max_it = budget
         if not ok:
             model.set_state(u_prev, box_prev)
             delta = 0.5 * step

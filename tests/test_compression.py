@@ -190,3 +190,25 @@ def test_resolution_presets_keep_R_6h_and_two_swollen_spacings(name, h0):
         assert config.contact_law.R >= 2 * np.sqrt(config.j0) * h * (1 - 1e-12)
     with pytest.raises(ValueError, match="resolution"):
         default_resolution(1 / 20, resolution="ultra")
+
+
+def test_first_state_gets_the_long_relaxation_when_the_ordinary_budget_is_short(
+        tmp_path, monkeypatch):
+    # with a 3-iteration budget the ordinary relaxation of the jammed disks cannot converge;
+    # the first state must still be reached (by the long relaxation) and be a minimum
+    import hydrogel_dolfinx.protocols as protocols
+
+    class ShortBudget(PackingModel):
+        def __init__(self, *args, **kwargs):
+            super().__init__(*args, **kwargs)
+            self.solver.max_it = 3
+
+    monkeypatch.setattr(protocols, "PackingModel", ShortBudget)
+    lines = []
+    rows = compress(SMALL, CompressionControl(target_phi=0.5), tmp_path / "run",
+                    comm=MPI.COMM_SELF, progress=False, log=lines.append)
+    assert len(rows) == 1
+    assert rows[0]["snes_iterations"] > 3
+    assert rows[0]["snes_reason"] > 0 and rows[0]["residual_norm"] <= SMALL.atol
+    assert rows[0]["negative_eigenvalues"] == 0
+    assert any("first state: relaxing up to" in line for line in lines)
