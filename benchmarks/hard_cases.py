@@ -10,7 +10,11 @@ minutes; every run is a ``hydrogel-dolfinx compress`` process (resumable, skippe
 * large steps: initial and largest compression step and pressure cap 4× the default;
 * χ = 0.5 (NΩ = 1/133): a poorer solvent, J0 = 4.15 instead of 8.99;
 * a strong shear step, ε = 1e-2, on the final state of the large-step run (NΩ = 1/133,
-  Π ≈ 6.5 NkT), against ε = 1e-4.
+  Π ≈ 6.5 NkT), against ε = 1e-4;
+* where the branch ends under refinement: NΩ = 1/20 to Π = 30 at the same contact range
+  R = 0.6 with h = 0.14, 0.1, 0.07, 0.05, each with the largest principal-stretch ratio
+  λ₁/λ₂ of its last state. A solver defect would go away with refinement; an instability of
+  the model's surfaces, which the mesh only delays, comes earlier.
 
 A core–shell particle needs a second material region inside each disk (an inner circle in
 the mesh and per-cell NΩ); the model has one material per packing, so that row reports
@@ -48,12 +52,27 @@ CASES = {
                                 "--max-pressure-step", "2.0"], "steps 4× the default"),
     "chi_0.5": ("1/133", 4.0, ["--chi", "0.5"], "χ = 0.5"),
 }
+# h -> run name of the refinement series (h = 0.1 is pressure_1_20: R = 0.6 is its default)
+REFINEMENT = {0.14: "refine_h0.14", 0.1: "pressure_1_20", 0.07: "refine_h0.07",
+              0.05: "refine_h0.05"}
+RANGE = 0.6
 
 
 def run_all() -> None:
     for name, (n_omega, target, extra, _) in CASES.items():
         launch(OUT / "runs", N_SIDE, n_omega, 1, target,
                extra=[*extra, "--snapshots", ""], name=name)
+    for h, name in REFINEMENT.items():
+        if name not in CASES:
+            launch(OUT / "runs", N_SIDE, "1/20", 1, 30.0, name=name, extra=[
+                "--surface-spacing", repr(h), "--contact-range", repr(RANGE / h),
+                "--snapshots", ""])
+
+
+def final_stretch_ratio(path: Path) -> float:
+    """Largest λ₁/λ₂ over the cells of a run's last state (from its checkpoint)."""
+    model = PackingModel.from_run(path, comm=MPI.COMM_SELF)
+    return model.probe.max_stretch_ratio()
 
 
 def strong_shear(path: Path) -> dict:
@@ -72,11 +91,12 @@ def strong_shear(path: Path) -> dict:
 def report() -> Path:
     lines = [f"N = {N_SIDE ** 2}, seed 1; machine {platform.node()}.", "",
              "| case | tests | status | steps | Π reached | φ reached | max SNES its | "
-             "neg. eigenvalues | wall (s) | result |", "|---|---|---|---|---|---|---|---|---|---|"]
+             "neg. eigenvalues | wall (s) | max λ₁/λ₂ | result |",
+             "|---|---|---|---|---|---|---|---|---|---|---|"]
     for name, (_, _, _, what) in CASES.items():
         path = OUT / "runs" / name
         if not (path / "compression.csv").exists():
-            lines.append(f"| {name} | {what} | not run | | | | | | | |")
+            lines.append(f"| {name} | {what} | not run | | | | | | | | |")
             continue
         run = load_run(path)
         c = run["columns"]
@@ -95,17 +115,33 @@ def report() -> Path:
             f"| {name} | {what} | {run['status']} | {P.size} | {reached:.3g} | "
             f"{np.nanmax(c['phi']):.4f} | {int(np.nanmax(c['snes_iterations']))} | "
             f"{int(np.nanmax(c['negative_eigenvalues']))} | "
-            f"{run['info'].get('wall_s', float('nan')):.0f} | {verdict}{extra} |")
+            f"{run['info'].get('wall_s', float('nan')):.0f} | "
+            f"{final_stretch_ratio(path):.2f} | {verdict}{extra} |")
     base = OUT / "runs" / "steps_4x"
     if (base / "checkpoint.npz").exists():
         s = strong_shear(base)
         (mu4, _), (mu2, it2) = s[1e-4], s[1e-2]
         ok = np.isfinite(mu2)
         lines.append(f"| shear_eps_1e-2 | strain step ε = 1e-2 on the last steps_4x state | "
-                     f"{'converged' if ok else 'failed'} | | | | {it2} | | | μ(1e-2) = "
+                     f"{'converged' if ok else 'failed'} | | | | {it2} | | | | μ(1e-2) = "
                      f"{mu2:.4f} vs μ(1e-4) = {mu4:.4f} ({'pass' if ok else 'FAIL'}) |")
     lines.append("| core_shell | NΩ = 1/20 core in an NΩ = 1/754 shell | not built | | | | | | "
-                 "| one material per packing in the model |")
+                 "| | one material per packing in the model |")
+    lines += ["", f"Where the branch ends under refinement (NΩ = 1/20, R = {RANGE:g} fixed; "
+              "λ₁/λ₂ of the last state):", "",
+              "| h | R/h | status | Π reached | φ reached | max λ₁/λ₂ | wall (s) |",
+              "|---|---|---|---|---|---|---|"]
+    for h, name in REFINEMENT.items():
+        path = OUT / "runs" / name
+        if not (path / "compression.csv").exists():
+            lines.append(f"| {h:g} | {RANGE / h:.3g} | not run | | | | |")
+            continue
+        run = load_run(path)
+        c = run["columns"]
+        lines.append(f"| {h:g} | {RANGE / h:.3g} | {run['status']} | "
+                     f"{np.nanmax(c['pressure']):.3g} | {np.nanmax(c['phi']):.4f} | "
+                     f"{final_stretch_ratio(path):.2f} | "
+                     f"{run['info'].get('wall_s', float('nan')):.0f} |")
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / "hard_cases.md"
     path.write_text("\n".join(lines) + "\n")

@@ -33,8 +33,8 @@ MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
 
 
 # named resolutions: the nominal dry surface spacing h, with R = 6h (benchmarks/resolution.py
-# measures μ against h at R = 6h: about 7 %, 1 % and 0.3 % from the extrapolated value for
-# these three at NΩ = 1/133)
+# measures μ against h at R = 6h, NΩ = 1/133, two 16-particle packings: default and medium
+# are 7-10 % and 1-6 % above fine; fine is not shown converged, see README "Results")
 RESOLUTIONS = {"default": DEFAULT_SPACING, "medium": 0.07, "fine": 0.05}
 
 

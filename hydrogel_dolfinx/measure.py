@@ -4,6 +4,12 @@
     σ̄     = (1/A_gel) Σ ∫ P Fᵀ dX             mean Cauchy stress of the network
     Π     = −tr σ̄ / d                         osmotic pressure
     φ     = Σ ∫ J0(X) dX / A_gel              J0 the free-swelling ratio of the local material
+    λ₁/λ₂ = max over cells of the ratio of the largest to the smallest principal stretch of F
+
+The stretch ratio is 1 in free swelling and in any isotropic compression: it measures how far
+the most distorted element is from an isotropic state. Under a high load it grows in a few
+surface elements where a facet ends at a pore, which is where the packing's equilibrium
+branch ends (README, "Limits of the model at high Π").
 
 With uniform material, φ = J0 A_dry / A_gel. ∫ P Fᵀ dX = ∫ J σ dX is the Cauchy stress integrated
 over the current configuration, so σ̄ is the exact area average of σ over the gel.
@@ -32,6 +38,7 @@ class Measurement:
     phi: float
     energy_elastic: float
     min_J: float
+    max_stretch_ratio: float = float("nan")
 
     @property
     def pressure(self) -> float:
@@ -67,6 +74,7 @@ class StateProbe:
         self._energy = fem.form(flory_rehner_energy(F, n_omega, chi) * dx)
         degree = u.function_space.ufl_element().embedded_superdegree
         self._J_expr = fem.Expression(J, jacobian_points(degree))
+        self._F_expr = fem.Expression(F, jacobian_points(degree))
         tdim = mesh.topology.dim
         self._cells = np.arange(mesh.topology.index_map(tdim).size_local, dtype=np.int32)
         self._mesh = mesh
@@ -77,6 +85,15 @@ class StateProbe:
     def min_J(self) -> float:
         values = self._J_expr.eval(self._mesh, self._cells)
         return float(self.comm.allreduce(values.min() if values.size else np.inf, MPI.MIN))
+
+    def max_stretch_ratio(self) -> float:
+        """Largest λ_max/λ_min of F over the monitored points of all cells (global)."""
+        F = self._F_expr.eval(self._mesh, self._cells).reshape(-1, self.d, self.d)
+        local = 1.0
+        if F.size:
+            s = np.linalg.svd(F, compute_uv=False)
+            local = float((s[:, 0] / s[:, -1]).max())
+        return float(self.comm.allreduce(local, MPI.MAX))
 
     def measure(self) -> Measurement:
         """Evaluate at the current ``u``; raises DomainError if J ≤ 1 anywhere."""
@@ -95,6 +112,7 @@ class StateProbe:
             phi=self._sum(self._j0) / area,
             energy_elastic=self._sum(self._energy),
             min_J=min_J,
+            max_stretch_ratio=self.max_stretch_ratio(),
         )
         if not all(np.all(np.isfinite(v)) for v in values.values()):
             raise DomainError(f"non-finite measurement {values}")

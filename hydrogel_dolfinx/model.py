@@ -164,6 +164,7 @@ class PackingModel:
             "skin_fraction": 1.0 - m.gel_area / cell_area,
             "gel_area": m.gel_area,
             "min_J": m.min_J,
+            "max_stretch_ratio": m.max_stretch_ratio,
             "n_contacts": len(self.contact.contacts()),
             "n_node_pairs": int(len(self.contact.active_pairs())),
             "min_pair_distance_over_R": self.contact.min_distance() / self.law.R,

@@ -139,3 +139,20 @@ def test_step_never_leaves_domain_near_dry_limit():
     m, result = solve_block(n_omega, phi, n=4)
     assert result.converged and result.min_J > 1.0
     assert np.isfinite(m.pressure) and m.pressure > 10.0
+
+
+@pytest.mark.parallel
+def test_stretch_ratio_of_homogeneous_deformations():
+    # F = R(θ) diag(a, b) on a distorted mesh: the ratio is a/b in every cell, whatever the
+    # rotation; an isotropic F gives exactly 1
+    comm = MPI.COMM_WORLD
+    mesh = distorted_unit_square(comm, 4)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+    u = fem.Function(V)
+    j0 = free_swelling_ratio(1 / 20)
+    for F, expected in [(np.diag([1.6, 1.6]), 1.0), (np.diag([2.4, 1.5]), 1.6)]:
+        c, s = np.cos(0.3), np.sin(0.3)
+        G = np.array([[c, -s], [s, c]]) @ F - np.eye(2)
+        u.interpolate(lambda x, G=G: G @ x[:2])
+        m = StateProbe(u, 1 / 20, 0.0, j0).measure()
+        assert m.max_stretch_ratio == pytest.approx(expected, rel=1e-12)
