@@ -52,9 +52,10 @@ CASES = {
                                 "--max-pressure-step", "2.0"], "steps 4× the default"),
     "chi_0.5": ("1/133", 4.0, ["--chi", "0.5"], "χ = 0.5"),
 }
-# h -> run name of the refinement series (h = 0.1 is pressure_1_20: R = 0.6 is its default)
-REFINEMENT = {0.14: "refine_h0.14", 0.1: "pressure_1_20", 0.07: "refine_h0.07",
-              0.05: "refine_h0.05"}
+# h -> (run name, --contact-range as the run was started: R/h with R = 0.6); h = 0.1 is
+# pressure_1_20, where R = 0.6 is the default
+REFINEMENT = {0.14: ("refine_h0.14", "4.285714285714286"), 0.1: ("pressure_1_20", None),
+              0.07: ("refine_h0.07", "8.5714285714"), 0.05: ("refine_h0.05", "11.999999999999998")}
 RANGE = 0.6
 
 
@@ -62,11 +63,10 @@ def run_all() -> None:
     for name, (n_omega, target, extra, _) in CASES.items():
         launch(OUT / "runs", N_SIDE, n_omega, 1, target,
                extra=[*extra, "--snapshots", ""], name=name)
-    for h, name in REFINEMENT.items():
+    for h, (name, ratio) in REFINEMENT.items():
         if name not in CASES:
             launch(OUT / "runs", N_SIDE, "1/20", 1, 30.0, name=name, extra=[
-                "--surface-spacing", repr(h), "--contact-range", repr(RANGE / h),
-                "--snapshots", ""])
+                "--surface-spacing", repr(h), "--contact-range", ratio, "--snapshots", ""])
 
 
 def final_stretch_ratio(path: Path) -> float:
@@ -131,7 +131,7 @@ def report() -> Path:
               "λ₁/λ₂ of the last state):", "",
               "| h | R/h | status | Π reached | φ reached | max λ₁/λ₂ | wall (s) |",
               "|---|---|---|---|---|---|---|"]
-    for h, name in REFINEMENT.items():
+    for h, (name, _) in REFINEMENT.items():
         path = OUT / "runs" / name
         if not (path / "compression.csv").exists():
             lines.append(f"| {h:g} | {RANGE / h:.3g} | not run | | | | |")
