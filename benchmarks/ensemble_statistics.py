@@ -57,7 +57,7 @@ def statistics(out: Path, n: int, seeds, n_omegas, width: float = 1.0,
              "| NΩ | runs | reached Π = 10 | stopped (Π) | states used | excluded | μ, Π < 1 | "
              "μ at the 3 lowest-Π states | largest binned μ | largest state μ | dips > 2 s.e. "
              "| smaller dips |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
-    for t, group in runs.items():
+    for group in runs.values():
         if not group:
             continue
         n_omega = float(group[0][1]["config"]["n_omega"])
