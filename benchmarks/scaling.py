@@ -117,9 +117,11 @@ def report(sizes, ranks) -> Path:
                 status = json.loads((path / "run.json").read_text()).get("status")
                 lines.append(f"| {n * n} | {p} | | | 0 | {status}: no state past jamming "
                              "converged (see the run's log) | | | | | | |")
-    serial = {n: r for (n, p), r in rows.items() if p == 1}
+    # only finished runs enter the fit: an interrupted one may have run beside other jobs
+    serial = {n: r for (n, p), r in rows.items() if p == 1 and r["status"] == "completed"}
     dofs = [r["dofs"] for r in serial.values()]
-    lines += ["", "Fitted exponents (time ∝ dofs^b, serial): "
+    lines += ["", f"Fitted exponents (time ∝ dofs^b, serial, completed runs: N = "
+              f"{', '.join(str(n * n) for n in serial)}): "
               f"per equilibrium b = {fit_exponent(dofs, [r['s_per_equilibrium'] for r in serial.values()]):.2f}, "  # noqa: E501
               f"per SNES iteration b = {fit_exponent(dofs, [r['s_per_iteration'] for r in serial.values()]):.2f}, "  # noqa: E501
               f"per μ b = {fit_exponent(dofs, [r['s_per_mu'] for r in serial.values()]):.2f}."]
