@@ -242,6 +242,7 @@ class Equilibrium:
         self.shifts: list[float] = []
         self.negative_curvature_seen = 0  # phase-1 Jacobians that needed the inertia fix
         self._last_correction = 0.0
+        self._inertia_failed = False
         self.last_inertia: tuple[int, int, int] | None = None
 
     # -- state and evaluation ---------------------------------------------------------------
@@ -368,7 +369,15 @@ class Equilibrium:
             )
             # warm start below the previous correction, so it can also shrink again
             lo, hi = 0.0, max(0.25 * self._last_correction, 1e-8 * diag_scale)
+            # far past where H + λM is diagonally dominant: a negative pivot still reported
+            # there is not H's (seen once with the parallel factorisation), so the search
+            # ends and the solve fails cleanly instead of raising λ to infinity
+            cap = 1e6 * diag_scale
             while negatives(hi)[0] > 0:
+                if hi > cap:
+                    self._inertia_failed = True
+                    self.shifts[-1] = shift + hi
+                    return
                 lo, hi = hi, 10.0 * hi
             for _ in range(1 if lo > 0 else 0):
                 mid = np.sqrt(lo * hi)
@@ -410,6 +419,8 @@ class Equilibrium:
         there)."""
         _, _, fnorm = norms
         Reason = PETSc.SNES.ConvergedReason
+        if self._inertia_failed:
+            return Reason.DIVERGED_LINEAR_SOLVE
         if not np.isfinite(fnorm):
             return Reason.DIVERGED_FNORM_NAN
         if fnorm <= self.atol:
@@ -450,6 +461,7 @@ class Equilibrium:
         if phase == 1:
             snes.setObjective(self._objective)
             self._energy_history = []
+            self._inertia_failed = False
             snes.setConvergenceTest(self._phase1_converged)
         snes.setLineSearchPreCheck(self._precheck)
         if self.monitor is not None:

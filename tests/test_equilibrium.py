@@ -156,3 +156,20 @@ def test_stretch_ratio_of_homogeneous_deformations():
         u.interpolate(lambda x, G=G: G @ x[:2])
         m = StateProbe(u, 1 / 20, 0.0, j0).measure()
         assert m.max_stretch_ratio == pytest.approx(expected, rel=1e-12)
+
+
+def test_inertia_search_ends_when_no_shift_removes_the_negative_pivot(monkeypatch):
+    # a concave term gives H a negative direction; with the shift disabled no λ can remove
+    # it, as when a factorisation reports a pivot that is not H's: the search must stop at
+    # its cap and the solve fail cleanly (reason < 0), not raise λ forever
+    mesh = distorted_unit_square(MPI.COMM_SELF, 3)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+    u = fem.Function(V)
+    stretch = np.sqrt(free_swelling_ratio(1 / 20))
+    u.interpolate(lambda x: (stretch - 1.0) * x[:2])
+    energy = _energy(u, 1 / 20) - 1e3 * ufl.inner(u, u) * ufl.dx
+    eq = Equilibrium(u, energy, max_it=5)
+    monkeypatch.setattr(Equilibrium, "_add_shift", lambda self, A, shift: A.assemble())
+    result = eq.solve()
+    assert not result.converged and result.reason < 0
+    assert result.iterations <= 1
