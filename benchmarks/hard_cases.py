@@ -28,6 +28,7 @@ import hydrogel_dolfinx  # noqa: F401
 
 # isort: on
 import argparse
+import functools
 import platform
 from pathlib import Path
 
@@ -69,10 +70,16 @@ def run_all() -> None:
                 "--surface-spacing", repr(h), "--contact-range", ratio, "--snapshots", ""])
 
 
-def final_stretch_ratio(path: Path) -> float:
-    """Largest λ₁/λ₂ over the cells of a run's last state (from its checkpoint)."""
+@functools.cache
+def summary(path: Path) -> dict:
+    """What both tables report of one run; the largest λ₁/λ₂ over the cells of its last
+    state comes from its checkpoint (cached: pressure_1_20 is in both tables)."""
+    run = load_run(path)
+    c = run["columns"]
     model = PackingModel.from_run(path, comm=MPI.COMM_SELF)
-    return model.probe.max_stretch_ratio()
+    return {"run": run, "steps": c["pressure"].size, "pressure": float(np.nanmax(c["pressure"])),
+            "phi": float(np.nanmax(c["phi"])), "wall": run["info"].get("wall_s", float("nan")),
+            "stretch": model.probe.max_stretch_ratio()}
 
 
 def strong_shear(path: Path) -> dict:
@@ -98,10 +105,8 @@ def report() -> Path:
         if not (path / "compression.csv").exists():
             lines.append(f"| {name} | {what} | not run | | | | | | | | |")
             continue
-        run = load_run(path)
-        c = run["columns"]
-        P = c["pressure"]
-        reached = float(np.nanmax(P))
+        r = summary(path)
+        run, c, reached = r["run"], r["run"]["columns"], r["pressure"]
         if name.startswith("pressure"):
             verdict = ", ".join(f"Π = {lvl:g}: {'pass' if reached >= lvl else 'FAIL'}"
                                 for lvl in (10, 20, 30))
@@ -112,11 +117,10 @@ def report() -> Path:
             jam = run["info"].get("jamming", {})
             extra = f" ({jam.get('n_rattlers', '?')} rattlers at jamming)"
         lines.append(
-            f"| {name} | {what} | {run['status']} | {P.size} | {reached:.3g} | "
-            f"{np.nanmax(c['phi']):.4f} | {int(np.nanmax(c['snes_iterations']))} | "
-            f"{int(np.nanmax(c['negative_eigenvalues']))} | "
-            f"{run['info'].get('wall_s', float('nan')):.0f} | "
-            f"{final_stretch_ratio(path):.2f} | {verdict}{extra} |")
+            f"| {name} | {what} | {run['status']} | {r['steps']} | {reached:.3g} | "
+            f"{r['phi']:.4f} | {int(np.nanmax(c['snes_iterations']))} | "
+            f"{int(np.nanmax(c['negative_eigenvalues']))} | {r['wall']:.0f} | "
+            f"{r['stretch']:.2f} | {verdict}{extra} |")
     base = OUT / "runs" / "steps_4x"
     if (base / "checkpoint.npz").exists():
         s = strong_shear(base)
@@ -136,12 +140,9 @@ def report() -> Path:
         if not (path / "compression.csv").exists():
             lines.append(f"| {h:g} | {RANGE / h:.3g} | not run | | | | |")
             continue
-        run = load_run(path)
-        c = run["columns"]
-        lines.append(f"| {h:g} | {RANGE / h:.3g} | {run['status']} | "
-                     f"{np.nanmax(c['pressure']):.3g} | {np.nanmax(c['phi']):.4f} | "
-                     f"{final_stretch_ratio(path):.2f} | "
-                     f"{run['info'].get('wall_s', float('nan')):.0f} |")
+        r = summary(path)
+        lines.append(f"| {h:g} | {RANGE / h:.3g} | {r['run']['status']} | {r['pressure']:.3g} | "
+                     f"{r['phi']:.4f} | {r['stretch']:.2f} | {r['wall']:.0f} |")
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / "hard_cases.md"
     path.write_text("\n".join(lines) + "\n")
