@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
-from .solver import cholesky_solver
+from .solver import cholesky_solve
 
 __all__ = ["PackingStrain", "ShearResult", "shear_modulus_linear", "shear_modulus_step"]
 
@@ -103,10 +103,7 @@ def shear_modulus_linear(target, h: float = 1e-6, zero_mode_shift: float = 1e-8)
         b = r_plus
         b.axpy(-1.0, r_minus)
         b.scale(-1.0 / (2.0 * h))  # −dR/dε
-        w = b.duplicate()
-        ksp = cholesky_solver(H)
-        ksp.solve(b, w)
-        ksp.destroy()
+        w = cholesky_solve(H, b)  # raises rather than return a non-finite response
         stresses = []
         for e in (+h, -h):
             target.strain(e)

@@ -329,14 +329,17 @@ def _shear_columns(model: PackingModel, row: dict, control: CompressionControl) 
                 "shear_stress": 0.5 * (row["sigma_xx"] - row["sigma_yy"])}
     t0 = time.perf_counter()
     target = PackingStrain(model)
-    linear = shear_modulus_linear(target)
+    # a failed measurement is a NaN in its column, never a number; the compression goes on
+    shear_stress = 0.5 * (row["sigma_xx"] - row["sigma_yy"])
+    try:
+        mu_linear = shear_modulus_linear(target).mu
+    except RuntimeError:  # the factorisation of H failed (FactorisationError)
+        mu_linear = nan
     try:
         mu_step = shear_modulus_step(target, control.shear_eps).mu
-    except RuntimeError:
-        # the sheared state did not converge (e.g. the strain set off a rearrangement): no
-        # modulus is reported for this state, the compression itself goes on
+    except RuntimeError:  # the sheared state did not converge (e.g. a rearrangement)
         mu_step = nan
-    return {"mu_step": mu_step, "mu_linear": linear.mu, "shear_stress": linear.shear_stress,
+    return {"mu_step": mu_step, "mu_linear": mu_linear, "shear_stress": shear_stress,
             "shear_wall_s": time.perf_counter() - t0}
 
 

@@ -23,6 +23,11 @@ Jacobian ``H = ∇²E`` and these safeguards that make it robust on packings:
   residual-norm line search; whether the point reached is a minimum is then checked by the
   caller with :meth:`Equilibrium.inertia`.
 
+Every LDLᵀ factorisation goes through :func:`factorise`, which retries MUMPS with more work
+space when its estimate was short (in parallel the dynamic pivoting can outgrow it on one run
+and not the next) and otherwise fails loudly: a failed factor's inertia and solution are
+garbage (stale pivot counts, an infinite solution), never a result.
+
 A solve is accepted only if SNES's converged reason is positive at the absolute residual
 tolerance ``atol`` (ℓ² norm of the nodal force vector, in NkT × dry length).
 """
@@ -42,13 +47,17 @@ from mpi4py import MPI
 from petsc4py import PETSc
 
 __all__ = [
-    "DomainError", "EnergyItem", "Equilibrium", "SolveResult", "cholesky_solver",
-    "jacobian_points", "ldlt_inertia",
+    "DomainError", "EnergyItem", "Equilibrium", "FactorisationError", "SolveResult",
+    "cholesky_solve", "cholesky_solver", "factorise", "jacobian_points", "ldlt_inertia",
 ]
 
 
 class DomainError(RuntimeError):
     """A state outside the domain of the Flory–Rehner energy (J ≤ 1 or an inverted element)."""
+
+
+class FactorisationError(RuntimeError):
+    """The LDLᵀ factorisation (MUMPS) failed, also after the work-space retries."""
 
 
 class EnergyItem(Protocol):
@@ -130,22 +139,97 @@ def _fraction_to_boundary(F0: np.ndarray, G: np.ndarray, tau: float) -> float:
     return float(min(1.0, tau * alpha_max))
 
 
-def cholesky_solver(A: PETSc.Mat) -> PETSc.KSP:
-    """A direct LDLᵀ solver (MUMPS) of the symmetric ``A``, factorised, with null-pivot
-    detection (needed for the inertia) and, in parallel, the global inertia."""
-    ksp = PETSc.KSP().create(A.getComm())
-    ksp.setOperators(A, A)
-    ksp.setType("preonly")
+# MUMPS INFOG(1) values meaning that a work array (factors, solve, MPI buffers) was too small
+_MUMPS_WORKSPACE_ERRORS = frozenset({-8, -9, -11, -12, -14, -15, -17, -20})
+
+
+def mumps_controls(comm: MPI.Comm) -> dict[int, int]:
+    """ICNTL settings every factorisation here needs: null-pivot detection (the inertia
+    counts rely on it) and, in parallel, no ScaLAPACK root node (else no global inertia)."""
+    controls = {24: 1}
+    if comm.size > 1:
+        controls[13] = 1
+    return controls
+
+
+def _mumps_cholesky(ksp: PETSc.KSP, icntl: dict[int, int]) -> None:
+    """Make the PC of ``ksp`` a MUMPS Cholesky with the controls of :func:`mumps_controls`
+    and ``icntl``."""
     pc = ksp.getPC()
     pc.setType("cholesky")
     pc.setFactorSolverType("mumps")
     pc.setFactorSetUpSolverType()
     factor = pc.getFactorMatrix()
-    factor.setMumpsIcntl(24, 1)
-    if A.getComm().getSize() > 1:
-        factor.setMumpsIcntl(13, 1)
-    pc.setUp()
+    for key, value in {**mumps_controls(ksp.getComm()), **icntl}.items():
+        factor.setMumpsIcntl(key, value)
+
+
+def _fresh_factor(ksp: PETSc.KSP, workspace: int) -> None:
+    A, P = ksp.getOperators()
+    ksp.getPC().reset()
+    ksp.setOperators(A, P)
+    _mumps_cholesky(ksp, {14: workspace})
+    prefix = ksp.getOptionsPrefix()
+    if prefix:  # options under the prefix would override the direct setting
+        PETSc.Options(prefix)["mat_mumps_icntl_14"] = workspace
+
+
+def factorise(ksp: PETSc.KSP, attempts: int = 4) -> PETSc.Mat:
+    """Numerically factorise the operator of ``ksp`` (Cholesky, MUMPS) and return the factor.
+
+    On a work-space error the factor is rebuilt with ICNTL(14) (the % added to MUMPS's
+    estimate) at 100, 200, 400 %: a fresh factor is needed, as PETSc skips every numeric
+    factorisation of a MUMPS instance whose INFOG(1) is negative. Any other failure, or
+    running out of attempts, raises :class:`FactorisationError`.
+    """
+    pc = ksp.getPC()
+    workspace = 50
+    for attempt in range(attempts):
+        pc.setUp()
+        factor = pc.getFactorMatrix()
+        info = factor.getMumpsInfog(1)
+        if info >= 0 and pc.getFailedReason() == PETSc.PC.FailedReason.NOERROR:
+            return factor
+        if info not in _MUMPS_WORKSPACE_ERRORS or attempt == attempts - 1:
+            break
+        workspace *= 2
+        _fresh_factor(ksp, workspace)
+    raise FactorisationError(
+        f"LDLᵀ factorisation failed: MUMPS INFOG(1) = {info}, INFOG(2) = "
+        f"{factor.getMumpsInfog(2)}, PC failed reason {pc.getFailedReason()}")
+
+
+def cholesky_solver(A: PETSc.Mat, icntl: dict[int, int] | None = None,
+                    attempts: int = 4) -> PETSc.KSP:
+    """A direct LDLᵀ solver (MUMPS) of the symmetric ``A``, factorised by
+    :func:`factorise`; ``icntl`` adds MUMPS controls to those of :func:`mumps_controls`."""
+    ksp = PETSc.KSP().create(A.getComm())
+    ksp.setOperators(A, A)
+    ksp.setType("preonly")
+    _mumps_cholesky(ksp, icntl or {})
+    try:
+        factorise(ksp, attempts)
+    except FactorisationError:
+        ksp.destroy()
+        raise
     return ksp
+
+
+def cholesky_solve(A: PETSc.Mat, b: PETSc.Vec) -> PETSc.Vec:
+    """x = A⁻¹ b by :func:`cholesky_solver`; raises :class:`FactorisationError` unless the
+    solve succeeded with a finite x."""
+    ksp = cholesky_solver(A)
+    x = b.duplicate()
+    try:
+        ksp.solve(b, x)
+        reason = ksp.getConvergedReason()
+    finally:
+        ksp.destroy()
+    finite = A.getComm().tompi4py().allreduce(bool(np.all(np.isfinite(x.array_r))), MPI.LAND)
+    if reason <= 0 or not finite:
+        x.destroy()
+        raise FactorisationError(f"direct solve failed: KSP reason {reason}, finite {finite}")
+    return x
 
 
 def ldlt_inertia(A: PETSc.Mat) -> tuple[int, int, int]:
@@ -242,7 +326,7 @@ class Equilibrium:
         self.shifts: list[float] = []
         self.negative_curvature_seen = 0  # phase-1 Jacobians that needed the inertia fix
         self._last_correction = 0.0
-        self._inertia_failed = False
+        self._linear_failed = False
         self.last_inertia: tuple[int, int, int] | None = None
 
     # -- state and evaluation ---------------------------------------------------------------
@@ -342,26 +426,31 @@ class Equilibrium:
         if shift > 0:
             self._add_shift(A, shift)
         self.shifts.append(shift)
-        if self._phase != 1:
-            return  # the polish is plain Newton: it converges to the nearby stationary point
-        # factorise here to read the inertia (SNES's own solve reuses this factorisation).
-        # If H + λM is indefinite, find (by ×10 search, then one geometric bisection) an
-        # extra shift just large enough to make it definite: the step is then a descent direction
-        # for the line search, and along an unstable mode it is long — too large a shift
-        # would only crawl away from a saddle.
+        # factorise here, so that a failed factorisation ends the solve cleanly (SNES's own
+        # solve reuses this factor). In phase 1 the inertia is read: if H + λM is indefinite,
+        # find (by ×10 search, then one geometric bisection) an extra shift just large
+        # enough to make it definite: the step is then a descent direction for the line
+        # search, and along an unstable mode it is long — too large a shift would only crawl
+        # away from a saddle. The polish (phase 2) is plain Newton: it converges to the
+        # nearby stationary point.
         ksp = snes.getKSP()
         ksp.setOperators(A, A)
-        pc = ksp.getPC()
         current = 0.0
 
-        def negatives(extra: float) -> tuple[int, int, int]:
+        def negatives(extra: float) -> tuple[int, int, int] | None:
             nonlocal current
             self._add_shift(A, extra - current)
             current = extra
-            pc.setUp()
-            return pc.getFactorMatrix().getInertia()
+            try:
+                factor = factorise(ksp)
+            except FactorisationError:
+                self._linear_failed = True
+                return None
+            return factor.getInertia()
 
         inertia = negatives(0.0)
+        if inertia is None or self._phase != 1:
+            return
         if inertia[0] > 0:
             self.negative_curvature_seen += 1
             diag_scale = A.getDiagonal().norm(PETSc.NormType.INFINITY) / max(
@@ -369,23 +458,27 @@ class Equilibrium:
             )
             # warm start below the previous correction, so it can also shrink again
             lo, hi = 0.0, max(0.25 * self._last_correction, 1e-8 * diag_scale)
-            # far past where H + λM is diagonally dominant: a negative pivot still reported
-            # there is not H's (seen once with the parallel factorisation), so the search
-            # ends and the solve fails cleanly instead of raising λ to infinity
+            # far past where H + λM is diagonally dominant a negative pivot cannot be H's:
+            # the search ends and the solve fails cleanly instead of raising λ to infinity
             cap = 1e6 * diag_scale
-            while negatives(hi)[0] > 0:
-                if hi > cap:
-                    self._inertia_failed = True
+            while (found := negatives(hi)) is None or found[0] > 0:
+                if found is None or hi > cap:
+                    self._linear_failed = True
                     self.shifts[-1] = shift + hi
                     return
                 lo, hi = hi, 10.0 * hi
             for _ in range(1 if lo > 0 else 0):
                 mid = np.sqrt(lo * hi)
-                if negatives(mid)[0] > 0:
+                found = negatives(mid)
+                if found is None:
+                    return
+                if found[0] > 0:
                     lo = mid
                 else:
                     hi = mid
             inertia = negatives(hi)
+            if inertia is None:
+                return
             self._last_correction = hi
             shift += hi
         self.last_inertia = inertia
@@ -419,7 +512,7 @@ class Equilibrium:
         there)."""
         _, _, fnorm = norms
         Reason = PETSc.SNES.ConvergedReason
-        if self._inertia_failed:
+        if self._linear_failed:
             return Reason.DIVERGED_LINEAR_SOLVE
         if not np.isfinite(fnorm):
             return Reason.DIVERGED_FNORM_NAN
@@ -448,20 +541,19 @@ class Equilibrium:
         ksp.getPC().setType("cholesky")
         ksp.getPC().setFactorSolverType("mumps")
         # MUMPS reads these whenever it (re)creates the factor, e.g. after the contact
-        # pattern grew; null-pivot detection is required for the inertia
+        # pattern grew
         opts = PETSc.Options(snes.getOptionsPrefix())
-        opts["mat_mumps_icntl_24"] = 1
-        if self.comm.size > 1:
-            opts["mat_mumps_icntl_13"] = 1  # global inertia in parallel
+        for key, value in mumps_controls(self.comm).items():
+            opts[f"mat_mumps_icntl_{key}"] = value
         snes.setFromOptions()  # user overrides under the prefix still apply
         atol = self.atol
         snes.setTolerances(atol=atol, rtol=0.0, stol=0.0, max_it=self.max_it)
         snes.setFunction(self._function, self._b)
         snes.setJacobian(self._jacobian, self._A, self._A)
+        self._linear_failed = False
         if phase == 1:
             snes.setObjective(self._objective)
             self._energy_history = []
-            self._inertia_failed = False
             snes.setConvergenceTest(self._phase1_converged)
         snes.setLineSearchPreCheck(self._precheck)
         if self.monitor is not None:

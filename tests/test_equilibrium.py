@@ -7,13 +7,20 @@ import ufl
 from dolfinx import fem
 from dolfinx.io import gmsh as gmshio
 from mpi4py import MPI
+from petsc4py import PETSc
 from taylor import taylor_rates
 
 from hydrogel_dolfinx.block import distorted_unit_square
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.measure import StateProbe
 from hydrogel_dolfinx.monolith import free_swelling_ratio
-from hydrogel_dolfinx.solver import DomainError, Equilibrium
+from hydrogel_dolfinx.solver import (
+    DomainError,
+    Equilibrium,
+    FactorisationError,
+    cholesky_solve,
+    cholesky_solver,
+)
 
 
 def disk_mesh(comm, radius=1.0, h=0.1, center=(0.3, -0.2)):
@@ -173,3 +180,61 @@ def test_inertia_search_ends_when_no_shift_removes_the_negative_pivot(monkeypatc
     result = eq.solve()
     assert not result.converged and result.reason < 0
     assert result.iterations <= 1
+
+
+def _laplacian(comm, n=3000):
+    # SPD 1D Laplacian plus identity, rows split over the ranks
+    A = PETSc.Mat().createAIJ([n, n], nnz=3, comm=comm)
+    lo, hi = A.getOwnershipRange()
+    for i in range(lo, hi):
+        A.setValue(i, i, 3.0)
+        for j in (i - 1, i + 1):
+            if 0 <= j < n:
+                A.setValue(i, j, -1.0)
+    A.assemble()
+    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
+    return A
+
+
+@pytest.mark.parallel
+def test_factorisation_out_of_work_space_is_rebuilt_or_reported():
+    # ICNTL(14) = -95: MUMPS allocates 5 % of its own estimate, so the factorisation runs
+    # out of work space (INFOG(1) = -9), as parallel pivoting sometimes does by itself
+    A = _laplacian(MPI.COMM_WORLD)
+    with pytest.raises(FactorisationError, match="INFOG\\(1\\) = -9"):
+        cholesky_solver(A, icntl={14: -95}, attempts=1)
+    ksp = cholesky_solver(A, icntl={14: -95})
+    assert ksp.getPC().getFactorMatrix().getInertia() == (0, 0, A.getSize()[0])
+    ksp.destroy()
+    b = A.createVecLeft()
+    b.set(1.0)
+    x = cholesky_solve(A, b)
+    r = b.duplicate()
+    A.mult(x, r)
+    r.axpy(-1.0, b)
+    assert r.norm() < 1e-10 * b.norm()
+
+
+@pytest.mark.parallel
+def test_equilibrium_recovers_from_a_factorisation_out_of_work_space():
+    # a starved MUMPS work space once left the inertia search reading stale pivot counts
+    # (a hang) and the linear-response μ a solution of inf: the solve must instead retry
+    # and reach the same state as an unstarved one
+    comm = MPI.COMM_WORLD
+    states = []
+    for starve in (False, True):
+        mesh = disk_mesh(comm)
+        V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+        u = fem.Function(V)
+        u.interpolate(lambda x: 0.01 * np.vstack([x[0] - 2.0, x[1] + 1.0]))
+        eq = Equilibrium(u, _energy(u, 1 / 20))
+        opts = PETSc.Options(f"{eq.prefix}p1_")
+        if starve:
+            opts["mat_mumps_icntl_14"] = -95
+        result = eq.solve()
+        assert result.converged and result.reason > 0
+        if starve:
+            assert opts.getInt("mat_mumps_icntl_14") > 0  # the retry raised it
+            opts.delValue("mat_mumps_icntl_14")
+        states.append(u.x.array.copy())
+    assert np.max(np.abs(states[1] - states[0])) < 1e-10
