@@ -210,9 +210,16 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--contact-exponent", type=float, default=d["contact_exponent"].default, help="a")
     arg("--cutoff", type=float, default=d["cutoff"].default, help="rc / R")
     arg("--atol", type=float, default=d["atol"].default, help="absolute residual tolerance")
+    arg("--core-shell", default="", metavar="LIST",
+        help="particles (0-based indices, comma list) with a concentric core of another NΩ")
+    arg("--core-radius", type=float, default=d["core_radius"].default,
+        help="core dry radius / particle dry radius (default %(default)s)")
+    arg("--core-n-omega", default="1/20", help="NΩ of the cores (default 1/20)")
     arg("--step", type=float, default=0.01, help="initial compression step −Δ ln L")
     arg("--max-step", type=float, default=0.05, help="largest compression step")
     arg("--max-pressure-step", type=float, default=0.5, help="largest Π increase per step")
+    arg("--no-shear", action="store_true",
+        help="skip μ at every state (NaN in the mu_* columns): compression only")
     arg("--out", type=Path, default=Path("results/compress"), help="output directory")
     arg("--snapshots", default="1.5,1.73,1.9,2.1",
         help="keep the first state past each of these φ in OUT/snapshots (comma list, "
@@ -232,6 +239,13 @@ def _number(value: str | None, option: str) -> float | None:
         return parse_fraction(value)
     except ValueError as err:
         raise UsageError(f"{option}: {err}") from None
+
+
+def _indices(value: str, option: str) -> tuple[int, ...]:
+    try:
+        return tuple(int(v) for v in value.split(",") if v.strip())
+    except ValueError:
+        raise UsageError(f"{option}: expected a comma list of integers, got {value!r}") from None
 
 
 def _run_compress(args: argparse.Namespace) -> int:
@@ -255,10 +269,14 @@ def _run_compress(args: argparse.Namespace) -> int:
             interior_spacing=args.interior_spacing, degree=args.degree,
             contact_range=contact_range, contact_strength=args.contact_strength,
             contact_exponent=args.contact_exponent, cutoff=args.cutoff, atol=args.atol,
+            core_particles=_indices(args.core_shell, "--core-shell"),
+            core_radius=args.core_radius,
+            core_n_omega=_number(args.core_n_omega, "--core-n-omega"),
         )
         control = CompressionControl(
             target_pressure=target_pressure, target_phi=target_phi, step=args.step,
             max_step=args.max_step, max_pressure_step=args.max_pressure_step,
+            **({"shear_eps": None} if args.no_shear else {}),
         )
     except ValueError as err:
         raise UsageError(_option_name(str(err))) from None
@@ -292,7 +310,8 @@ def _option_name(message: str) -> str:
     known = set(PackingConfig.__dataclass_fields__) | set(CompressionControl.__dataclass_fields__)
     first = message.split(" ")[0]
     if first in known:
-        return f"--{first.replace('_', '-')}: {message}"
+        option = {"core_particles": "core_shell"}.get(first, first)
+        return f"--{option.replace('_', '-')}: {message}"
     if message.startswith("mesh too coarse"):
         return f"--surface-spacing: {message}"
     return message

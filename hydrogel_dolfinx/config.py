@@ -1,9 +1,11 @@
 """Every number that defines a packing simulation, validated before any mesh is built.
 
 Contact parameters are tied to the dry surface spacing ``h`` so one number sets the resolution:
-``R = contact_range · h``, ``rc = cutoff · R``, ``V0 = contact_strength · NkT · h²`` (an energy
-per unit thickness: NkT is an energy per dry area). With ``V0 ∝ h²`` the force per unit length
-of a facet at a given gap does not depend on ``h``.
+``R = contact_range · h``, ``rc = cutoff · R``, ``V0 = contact_strength · NkT · s²`` (an energy
+per unit thickness: NkT is an energy per dry area) with ``s = h / degree`` the spacing of the
+surface *nodes* (P2 has a mid-edge node). With ``V0 ∝ s²`` the force per unit length of a
+facet at a given gap does not depend on ``h`` or on the degree: the pair density per area of
+facet is ∝ 1/s².
 
 Node-pair repulsion is a continuous wall only if ``R`` spans several *swollen* node spacings
 ``√J0 · h``. At ``R ≈ 1.3 √J0 h`` (the MODEL's ``R = 6 h`` for NΩ = 1/754, J0 = 20.3) a
@@ -79,8 +81,14 @@ class PackingConfig:
     clearance: float = 3.0  # initial gap between swollen grid neighbours, in units of rc
     jitter: float = 0.25  # random site displacement, in units of rc (breaks grid symmetry)
     atol: float = 1e-9  # ‖∇E‖₂ accepted as equilibrium
+    # core–shell particles: these particles get a concentric core of dry radius
+    # core_radius × their own, made of NΩ = core_n_omega (same χ); the rest is the shell
+    core_particles: tuple[int, ...] = ()
+    core_radius: float = 0.5
+    core_n_omega: float = 1 / 20
 
     def __post_init__(self):
+        object.__setattr__(self, "core_particles", tuple(int(k) for k in self.core_particles))
         h, c = default_resolution(self.n_omega, self.chi, self.surface_spacing,
                                   self.contact_range)
         object.__setattr__(self, "surface_spacing", h)
@@ -93,15 +101,27 @@ class PackingConfig:
         return free_swelling_ratio(self.n_omega, self.chi)
 
     @property
+    def core_j0(self) -> float:
+        return free_swelling_ratio(self.core_n_omega, self.chi)
+
+    @property
     def contact_law(self) -> ContactLaw:
         h = self.surface_spacing
         R = self.contact_range * h
-        return ContactLaw(
-            V0=self.contact_strength * h * h, R=R, a=self.contact_exponent, rc=self.cutoff * R
-        )
+        node = h / self.degree  # surface node spacing
+        return ContactLaw(V0=self.contact_strength * node * node, R=R,
+                          a=self.contact_exponent, rc=self.cutoff * R)
 
     def as_dict(self) -> dict:
-        return dataclasses.asdict(self)
+        """JSON-ready parameters (``PackingConfig(**d)`` restores them). The core fields are
+        left out without cores, so ordinary runs keep the parameters of earlier versions
+        (and resume)."""
+        d = dataclasses.asdict(self)
+        d["core_particles"] = list(self.core_particles)
+        if not self.core_particles:
+            for key in ("core_particles", "core_radius", "core_n_omega"):
+                del d[key]
+        return d
 
     def validate(self) -> None:
         """Clear errors naming the parameter, before any mesh is built."""
@@ -124,6 +144,7 @@ class PackingConfig:
             )
         if not self.atol > 0:
             raise ValueError(f"atol must be > 0, got {self.atol!r}")
+        self._validate_cores()
         stretch = np.sqrt(self.j0)
         h, R = self.surface_spacing, self.contact_range * self.surface_spacing
         rc = self.cutoff * R
@@ -143,3 +164,23 @@ class PackingConfig:
                 f"({0.5 * stretch:.3g}); use surface_spacing <= "
                 f"{0.5 * stretch / (self.cutoff * self.contact_range):.3g}"
             )
+
+    def _validate_cores(self) -> None:
+        cores = self.core_particles
+        if not cores:
+            return
+        n_particles = self.n * self.n
+        bad = [k for k in cores if not 0 <= k < n_particles]
+        if bad or len(set(cores)) != len(cores):
+            raise ValueError(
+                f"core_particles must be distinct particle indices in [0, {n_particles - 1}], "
+                f"got {list(cores)}")
+        if not (np.isfinite(self.core_n_omega) and self.core_n_omega > 0):
+            raise ValueError(f"core_n_omega must be finite and > 0, got {self.core_n_omega!r}")
+        # the core boundary must stay clear of the graded surface layer and the contact skin
+        shell = (1.0 - self.core_radius) * 1.0  # dry shell thickness of a small particle
+        if not 0.0 < self.core_radius < 1.0 or shell < 3.0 * self.surface_spacing:
+            raise ValueError(
+                f"core_radius must lie in (0, 1) and leave a dry shell of at least 3 surface "
+                f"spacings ({3.0 * self.surface_spacing:.3g}) in a small particle, got "
+                f"{self.core_radius!r}")

@@ -76,8 +76,7 @@ class _Forms:
         q, q2 = ufl.TestFunction(self.Q), ufl.TestFunction(Q2)
         F = deformation_gradient(model.u)
         J = ufl.det(F)
-        n_omega = fem.Constant(mesh, float(model.config.n_omega))
-        chi = fem.Constant(mesh, float(model.config.chi))
+        n_omega, chi, _ = model.materials
         tau = first_piola(F, n_omega, chi) * F.T  # J σ
         x = ufl.SpatialCoordinate(mesh) + model.u
         adj = ufl.as_matrix([[F[1, 1], -F[0, 1]], [-F[1, 0], F[0, 0]]])  # J F⁻¹

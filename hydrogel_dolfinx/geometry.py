@@ -9,7 +9,12 @@ shared nodes, no cutting at the periodic cell boundary). Tags (1-based, per dime
   ``surface_{k}``.
 
 In DOLFINx these become ``mesh_data.cell_tags`` / ``mesh_data.facet_tags`` with values
-``k + 1``. Element size is graded with the distance ``d`` to the boundary circles::
+``k + 1``. A core–shell particle (``cores[k]`` = dry core radius) is the same disk with the
+concentric core circle embedded in its mesh (both regions keep the tag ``k + 1``; the core
+circle is not a surface), so the core cells are exactly those whose vertices all lie within
+the core radius (:func:`core_cells`).
+
+Element size is graded with the distance ``d`` to the boundary circles::
 
     h(d) = surface_spacing                                      for d <= d0,
     h(d) = surface_spacing + grading * (d - d0)  (capped at interior_spacing),
@@ -36,7 +41,9 @@ from mpi4py import MPI
 
 from hydrogel_dolfinx.packing import Packing
 
-__all__ = ["build_packing_mesh", "mesh_statistics", "read_msh", "write_msh"]
+__all__ = [
+    "build_packing_mesh", "core_cells", "mesh_statistics", "read_msh", "write_msh",
+]
 
 MeshData = dolfinx.io.gmsh.MeshData
 
@@ -73,6 +80,32 @@ def _validate_spacing(
     if not grading > 0.0:
         raise ValueError(f"grading must be > 0, got {grading}")
     return float(interior_spacing)
+
+
+def _validate_cores(packing: Packing, cores, surface_spacing: float) -> dict[int, float]:
+    cores = {int(k): float(r) for k, r in (cores or {}).items()}
+    for k, r in cores.items():
+        if not 0 <= k < packing.n_particles:
+            raise ValueError(f"cores: particle {k} is not in [0, {packing.n_particles - 1}]")
+        if not 0.0 < r <= packing.radii[k] - 2.0 * surface_spacing:
+            raise ValueError(
+                f"cores: core radius {r:g} of particle {k} must be > 0 and leave a shell of "
+                f"two surface spacings inside its dry radius {packing.radii[k]:g}")
+    return cores
+
+
+def core_cells(mesh, cell_tags, packing: Packing, cores: dict[int, float]) -> np.ndarray:
+    """Local cells (owned and ghost) inside the cores: all vertices within the core radius
+    (exact, as the core circle is a line of the mesh; the relative tolerance covers the
+    rounding of the vertices placed on it)."""
+    x = mesh.geometry.x[:, :2]
+    dofs = mesh.geometry.dofmaps[0][:, :3]  # the vertices of the triangles
+    found = []
+    for k, r in cores.items():
+        cells = cell_tags.find(k + 1)
+        dist = np.linalg.norm(x[dofs[cells]] - packing.centers[k], axis=2)
+        found.append(cells[np.all(dist <= r * (1.0 + 1e-9), axis=1)])
+    return np.sort(np.concatenate(found)) if found else np.zeros(0, dtype=np.int32)
 
 
 @contextlib.contextmanager
@@ -131,22 +164,31 @@ def _generate_packing_model(
     interior_spacing: float,
     order: int,
     grading: float,
+    cores: dict[int, float] | None = None,
 ) -> None:
     """Create the disk geometry, physical groups and mesh in the current Gmsh model."""
     occ = gmsh.model.occ
-    surfaces = [
-        occ.addDisk(float(c[0]), float(c[1]), 0.0, float(r), float(r))
-        for c, r in zip(packing.centers, packing.radii, strict=True)
-    ]
+    cores = cores or {}
+    surfaces: list[list[int]] = []
+    for k, (c, r) in enumerate(zip(packing.centers, packing.radii, strict=True)):
+        disk = occ.addDisk(float(c[0]), float(c[1]), 0.0, float(r), float(r))
+        if k in cores:  # core disk + annulus sharing the core circle (conforming mesh)
+            core = occ.addDisk(float(c[0]), float(c[1]), 0.0, cores[k], cores[k])
+            pieces, _ = occ.fragment([(2, disk)], [(2, core)])
+            surfaces.append([tag for dim, tag in pieces if dim == 2])
+        else:
+            surfaces.append([disk])
     occ.synchronize()
 
     curves: list[int] = []
-    for k, surface in enumerate(surfaces):
-        boundary = gmsh.model.getBoundary([(2, surface)], oriented=False)
+    for k, parts in enumerate(surfaces):
+        # the outer circle only: the core circle is interior to the union of the parts
+        boundary = gmsh.model.getBoundary([(2, t) for t in parts], combined=True,
+                                          oriented=False)
         if len(boundary) != 1:
             raise RuntimeError(f"disk {k} has {len(boundary)} boundary curves, expected 1")
         curves.append(int(boundary[0][1]))
-        gmsh.model.addPhysicalGroup(2, [surface], tag=k + 1, name=f"particle_{k}")
+        gmsh.model.addPhysicalGroup(2, parts, tag=k + 1, name=f"particle_{k}")
     for k, curve in enumerate(curves):
         gmsh.model.addPhysicalGroup(1, [curve], tag=k + 1, name=f"surface_{k}")
 
@@ -181,6 +223,7 @@ def build_packing_mesh(
     rank: int = 0,
     order: int = 1,
     grading: float = _DEFAULT_GRADING,
+    cores: dict[int, float] | None = None,
 ) -> MeshData:
     """Mesh the dry disks of ``packing`` with Gmsh on ``rank`` and distribute over ``comm``.
 
@@ -193,15 +236,17 @@ def build_packing_mesh(
         rank: rank of ``comm`` on which Gmsh runs (all ranks must call this function).
         order: geometry order of the triangles, 1 or 2 (order 2 puts edge nodes on circles).
         grading: growth rate ``dh/dd`` of the element size with distance from the boundary.
+        cores: ``{k: dry core radius}`` of the core–shell particles (``0 < radius < r_k``).
 
     Returns:
         ``dolfinx.io.gmsh.MeshData`` with ``mesh`` (gdim 2), ``cell_tags`` (values ``k+1``),
         ``facet_tags`` (values ``k+1`` on the circle of particle ``k``), ``physical_groups``.
     """
     interior = _validate_spacing(packing, surface_spacing, interior_spacing, order, grading)
+    cores = _validate_cores(packing, cores, surface_spacing)
     if comm.rank == rank:
         with _gmsh_model(_mesh_options(interior)):
-            _generate_packing_model(packing, surface_spacing, interior, order, grading)
+            _generate_packing_model(packing, surface_spacing, interior, order, grading, cores)
             return dolfinx.io.gmsh.model_to_mesh(gmsh.model, comm, rank, gdim=2)
     return dolfinx.io.gmsh.model_to_mesh(None, comm, rank, gdim=2)
 

@@ -19,7 +19,7 @@ from scipy.spatial import cKDTree
 
 from .config import PackingConfig
 from .contact_item import ContactItem
-from .geometry import build_packing_mesh, mesh_statistics
+from .geometry import build_packing_mesh, core_cells, mesh_statistics
 from .material import deformation_gradient, flory_rehner_energy
 from .measure import StateProbe
 from .monolith import osmotic_pressure
@@ -49,11 +49,15 @@ class PackingModel:
         # swollen disks must not overlap (a gap below the contact cut-off is allowed)
         check_separated(packing.centers, packing.swollen_radii, packing.box, min_gap=0.0)
         self.packing = packing
+        self.core_cell_count = 0
+        self.cores = {k: config.core_radius * float(packing.radii[k])
+                      for k in config.core_particles}
         self.mesh_data = build_packing_mesh(
             self.packing,
             surface_spacing=config.surface_spacing,
             interior_spacing=config.interior_spacing,
             comm=comm,
+            cores=self.cores,
         )
         mesh = self.mesh_data.mesh
         self.mesh = mesh
@@ -64,8 +68,8 @@ class PackingModel:
         self.particle_of_dof = self._particle_of_dofs()
         self.reset_to_free_swelling()
 
-        n_omega = fem.Constant(mesh, float(config.n_omega))
-        chi = fem.Constant(mesh, float(config.chi))
+        # UFL coefficients of the material (DG0 functions when some particles have a core)
+        self.materials = n_omega, chi, j0 = self._materials()
         energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * ufl.dx
         self.contact = ContactItem(
             self.V, self.mesh_data.facet_tags, self.packing.n_particles, law, self.box
@@ -73,8 +77,28 @@ class PackingModel:
         self.solver = Equilibrium(
             self.u, energy, items=[self.contact], atol=config.atol, max_it=40
         )
-        self.probe = StateProbe(self.u, n_omega, chi, config.j0)
+        self.probe = StateProbe(self.u, n_omega, chi, j0)
         self.law = law
+
+    def _materials(self):
+        """(NΩ, χ, J0) as constants, or as DG0 functions when some particles have a core."""
+        config, mesh = self.config, self.mesh
+        chi = fem.Constant(mesh, float(config.chi))
+        if not self.cores:
+            return fem.Constant(mesh, float(config.n_omega)), chi, config.j0
+        Q = fem.functionspace(mesh, ("DG", 0))
+        n_omega, j0 = fem.Function(Q, name="n_omega"), fem.Function(Q, name="j0")
+        n_omega.x.array[:] = config.n_omega
+        j0.x.array[:] = config.j0
+        core = Q.dofmap.list[core_cells(mesh, self.mesh_data.cell_tags, self.packing,
+                                        self.cores), 0]
+        n_omega.x.array[core] = config.core_n_omega
+        j0.x.array[core] = config.core_j0
+        self.core_cell_count = int(self.comm.allreduce(int(np.sum(
+            core < Q.dofmap.index_map.size_local)), MPI.SUM))
+        if self.core_cell_count == 0:
+            raise RuntimeError("core_particles are set but no mesh cell lies in a core")
+        return n_omega, chi, j0
 
     # -- state -------------------------------------------------------------------------------
     def _particle_of_dofs(self) -> np.ndarray:
@@ -174,6 +198,7 @@ class PackingModel:
         stats = mesh_statistics(self.mesh_data, self.packing)
         stats["dofs"] = int(self.V.dofmap.index_map.size_global * 2)
         stats["surface_nodes"] = int(self.contact.n_nodes)
+        stats["core_cells"] = self.core_cell_count
         return {k: (v.tolist() if isinstance(v, np.ndarray) else v) for k, v in stats.items()}
 
     # -- partition-independent state on disk -------------------------------------------------

@@ -212,3 +212,16 @@ def test_first_state_gets_the_long_relaxation_when_the_ordinary_budget_is_short(
     assert rows[0]["snes_reason"] > 0 and rows[0]["residual_norm"] <= SMALL.atol
     assert rows[0]["negative_eigenvalues"] == 0
     assert any("first state: relaxing up to" in line for line in lines)
+
+
+def test_no_shear_compresses_without_measuring_mu(tmp_path, capsys):
+    from hydrogel_dolfinx.cli import main
+
+    out = tmp_path / "run"
+    argv = ["compress", "--n", "2", "--seed", "2", "--n-omega", "1/20", "--target-phi", "1.1",
+            "--out", str(out), "--quiet", "--no-progress", "--snapshots", "", "--no-shear"]
+    assert main(argv) == 0
+    rows = _read(out / "compression.csv")
+    assert len(rows) > 2 and float(rows[-1]["phi"]) >= 1.1
+    assert all(np.isnan(float(r["mu_linear"])) and np.isnan(float(r["mu_step"])) for r in rows)
+    assert all(float(r["shear_wall_s"]) == 0.0 for r in rows)

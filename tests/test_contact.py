@@ -227,3 +227,30 @@ def test_empty_pairs():
         assert rows.size == cols.size == vals.size == 0
         assert hessian_csr(LAW, x, pairs, BOX).shape == (10, 10)
         assert pair_distances(x, pairs, BOX).shape == (0,)
+
+
+@pytest.mark.parametrize("gap_over_R", [0.6, 0.9, 1.2])
+def test_wall_energy_per_length_does_not_depend_on_the_element_degree(gap_over_R):
+    # two straight facets, surface nodes every s = h/degree; with V0 ∝ s² the pair energy
+    # per facet length tends to the same integral for both degrees. The cut-off leaves a
+    # jump in V'' at rc, so the sum → integral error is algebraic, O((s/rc)³) (up to 2e-4
+    # measured, near the cut-off); a V0 not scaled with s would differ by a factor 4
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.neighbors import allocate
+
+    per_length = []
+    for degree in (1, 2):
+        config = PackingConfig(n=2, degree=degree)
+        law = config.contact_law
+        s = config.surface_spacing / degree
+        L = 40 * law.rc  # periodic row length, many cut-offs
+        m = int(round(L / s))
+        row = np.column_stack([np.arange(m) * (L / m), np.zeros(m)])
+        x = np.vstack([row, row + [0.5 * L / m, gap_over_R * law.R]])
+        owner = np.repeat([0, 1], m)
+        box = np.array([L, 8 * law.rc])
+        pairs = allocate(x, owner, box, law.rc, 0.0).pairs
+        per_length.append(energy(law, x, pairs, box) / L)
+    assert per_length[0] > 0
+    coarse = PackingConfig(n=2).surface_spacing / law.rc
+    assert per_length[1] == pytest.approx(per_length[0], rel=coarse**3)

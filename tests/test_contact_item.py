@@ -1,5 +1,7 @@
 """The contact item inside the FE system: Taylor tests through the dofs, MPI, symmetry."""
 
+import dataclasses
+
 import numpy as np
 import pytest
 from mpi4py import MPI
@@ -28,9 +30,11 @@ def _squeezed(model: PackingModel, target_gap: float) -> None:
 
 
 @pytest.mark.parallel
-def test_total_energy_taylor_with_contact():
+@pytest.mark.parametrize("degree", [1, 2])
+def test_total_energy_taylor_with_contact(degree):
+    # P2: the mid-edge nodes of the surface are contact nodes too
     comm = MPI.COMM_WORLD
-    model = PackingModel(CONFIG, comm)
+    model = PackingModel(dataclasses.replace(CONFIG, degree=degree), comm)
     _squeezed(model, 0.9 * model.law.R)
     assert model.contact.active_pairs().shape[0] > 10
     eq = model.solver
