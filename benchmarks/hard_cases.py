@@ -16,9 +16,8 @@ minutes; every run is a ``hydrogel-dolfinx compress`` process (resumable, skippe
   λ₁/λ₂ of its last state. A solver defect would go away with refinement; an instability of
   the model's surfaces, which the mesh only delays, comes earlier.
 
-A core–shell particle needs a second material region inside each disk (an inner circle in
-the mesh and per-cell NΩ); the model has one material per packing, so that row reports
-"not built".
+* a core–shell particle: the centre particle of the 3 × 3 grid has a core of half its dry
+  radius with NΩ = 1/20 in a shell of NΩ = 1/754 (the rest of the packing), to Π = 10 NkT.
 
     python benchmarks/hard_cases.py [--report-only]
 """
@@ -52,6 +51,9 @@ CASES = {
     "steps_4x": ("1/133", 6.0, ["--step", "0.04", "--max-step", "0.2",
                                 "--max-pressure-step", "2.0"], "steps 4× the default"),
     "chi_0.5": ("1/133", 4.0, ["--chi", "0.5"], "χ = 0.5"),
+    "core_shell": ("1/754", 10.0, ["--core-shell", "4", "--core-radius", "0.5",
+                                   "--core-n-omega", "1/20"],
+                   "particle 4: NΩ = 1/20 core (half the dry radius) in an NΩ = 1/754 shell"),
 }
 # h -> (run name, --contact-range as the run was started: R/h with R = 0.6); h = 0.1 is
 # pressure_1_20, where R = 0.6 is the default
@@ -129,8 +131,6 @@ def report() -> Path:
         lines.append(f"| shear_eps_1e-2 | strain step ε = 1e-2 on the last steps_4x state | "
                      f"{'converged' if ok else 'failed'} | | | | {it2} | | | | μ(1e-2) = "
                      f"{mu2:.4f} vs μ(1e-4) = {mu4:.4f} ({'pass' if ok else 'FAIL'}) |")
-    lines.append("| core_shell | NΩ = 1/20 core in an NΩ = 1/754 shell | not built | | | | | | "
-                 "| | one material per packing in the model |")
     lines += ["", f"Where the branch ends under refinement (NΩ = 1/20, R = {RANGE:g} fixed; "
               "λ₁/λ₂ of the last state):", "",
               "| h | R/h | status | Π reached | φ reached | max λ₁/λ₂ | wall (s) |",
@@ -149,6 +149,26 @@ def report() -> Path:
     return path
 
 
+def core_shell_figures() -> list[Path]:
+    """Element pressure of the core–shell packing at free swelling and at its last state."""
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.field_plots import pressure_map
+    from hydrogel_dolfinx.state_analysis import analyse_state
+
+    path = OUT / "runs" / "core_shell"
+    if not (path / "checkpoint.npz").exists():
+        return []
+    free = PackingModel(PackingConfig(**load_run(path)["config"]), MPI.COMM_SELF)
+    last = PackingModel.from_run(path, comm=MPI.COMM_SELF)
+    figures = []
+    for name, model in (("free", free), ("last", last)):
+        result = model.equilibrate()
+        if not result.converged:
+            raise RuntimeError(f"core_shell {name} state: solve not converged")
+        figures.append(pressure_map(analyse_state(model), OUT / f"core_shell_{name}.png"))
+    return figures
+
+
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--report-only", action="store_true")
@@ -156,6 +176,8 @@ def main(argv=None) -> int:
     if not a.report_only:
         run_all()
     print(report())
+    for figure in core_shell_figures():
+        print(figure)
     return 0
 
 

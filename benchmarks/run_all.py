@@ -4,7 +4,9 @@
     python benchmarks/run_all.py --report-only
 
 Sections: solvers side by side (``solvers.py``), resolution and contact parameters
-(``resolution.py``), scaling in N and ranks (``scaling.py``), hard cases (``hard_cases.py``).
+(``resolution.py``), the discretisation error at a fixed packing (``fixed_packing.py``),
+what each saving buys (``savings.py``), scaling in N and ranks
+(``scaling.py``), hard cases (``hard_cases.py``).
 Each script also runs on its own and writes its part under ``benchmarks/output/<name>/``.
 """
 
@@ -19,11 +21,14 @@ import time
 from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
-PARTS = [
-    ("Solvers side by side", "solvers", "solvers.md", "solvers.png"),
-    ("Resolution and contact parameters", "resolution", "resolution.md", "resolution.png"),
-    ("Scaling with N and MPI ranks", "scaling", "scaling.md", "scaling.png"),
-    ("Hard cases", "hard_cases", "hard_cases.md", None),
+PARTS = [  # (title, script, table, figures)
+    ("Solvers side by side", "solvers", "solvers.md", ["solvers.png"]),
+    ("Resolution and contact parameters", "resolution", "resolution.md", ["resolution.png"]),
+    ("Discretisation error at a fixed packing", "fixed_packing", "fixed_packing.md",
+     ["fixed_packing.png"]),
+    ("What each saving buys", "savings", "savings.md", []),
+    ("Scaling with N and MPI ranks", "scaling", "scaling.md", ["scaling.png"]),
+    ("Hard cases", "hard_cases", "hard_cases.md", ["core_shell_free.png", "core_shell_last.png"]),
 ]
 
 
@@ -52,15 +57,15 @@ def main(argv=None) -> int:
              f"machine: {machine()}. Numbers are measured, never edited by hand; rerun to "
              "refresh. Runs sharing the two cores with other jobs are slower in absolute "
              "terms; ratios within one table were measured under the same load.", ""]
-    for title, script, table, figure in PARTS:
+    for title, script, table, figures in PARTS:
         part = HERE / "output" / script
         lines += [f"## {title}", ""]
         if (part / table).exists():
             lines += [(part / table).read_text().rstrip(), ""]
         else:
             lines += [f"(not run yet: `python benchmarks/{script}.py`)", ""]
-        if figure and (part / figure).exists():
-            lines += [f"![{title}](output/{script}/{figure})", ""]
+        lines += [f"![{title}: {figure}](output/{script}/{figure})\n"
+                  for figure in figures if (part / figure).exists()]
     (HERE / "RESULTS.md").write_text("\n".join(lines))
     print(HERE / "RESULTS.md")
     return 0

@@ -13,14 +13,13 @@ The exact solution is the affine map, so the FE stress must reproduce the monoli
 from __future__ import annotations
 
 import numpy as np
-import ufl
 from dolfinx import fem, mesh
 from mpi4py import MPI
 
 from .material import deformation_gradient, flory_rehner_energy
 from .measure import Measurement, StateProbe
 from .monolith import free_swelling_ratio, j_from_phi, validate_material
-from .solver import Equilibrium, SolveResult
+from .solver import Equilibrium, SolveResult, energy_measure
 
 __all__ = ["Block", "distorted_unit_square", "solve_block"]
 
@@ -69,10 +68,11 @@ class Block:
             lambda x: (lam - 1.0) * (x[:2] + 0.25 * np.sin(np.pi * x[0]) * np.sin(np.pi * x[1]))
         )
         self.bc.set(self.u.x.array)
-        energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * ufl.dx
+        dx = energy_measure(msh, degree)
+        energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * dx
         self.solver = Equilibrium(self.u, energy, bcs=[self.bc], atol=atol)
         self.result = self.solver.solve().raise_if_failed()
-        self.probe = StateProbe(self.u, n_omega, chi, free_swelling_ratio(n_omega, chi))
+        self.probe = StateProbe(self.u, n_omega, chi, free_swelling_ratio(n_omega, chi), dx=dx)
         self.X = V.tabulate_dof_coordinates()[:, :2].copy()
         self._u0 = self.u.x.array.copy()
         self._g0 = self.g.x.array.copy()

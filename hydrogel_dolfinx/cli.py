@@ -202,7 +202,9 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
              "16 particles, benchmarks/RESULTS.md)")
     arg("--interior-spacing", type=float, default=None,
         help="interior element size (default min(0.5, 6h))")
-    arg("--degree", type=int, default=1, choices=(1, 2), help="Lagrange degree of u")
+    arg("--degree", type=int, default=1, choices=(1, 2),
+        help="Lagrange degree of u (P2 packings stall: the node-pair contact folds a surface "
+             "element, README Limitations)")
     arg("--contact-range", type=float, default=d["contact_range"].default,
         help="R / h (default: R = 0.6)")
     arg("--contact-strength", type=float, default=d["contact_strength"].default,

@@ -12,7 +12,6 @@ their own, so the command line can validate them without importing DOLFINx.
 from __future__ import annotations
 
 import numpy as np
-import ufl
 from dolfinx import fem
 from mpi4py import MPI
 from scipy.spatial import cKDTree
@@ -24,7 +23,7 @@ from .material import deformation_gradient, flory_rehner_energy
 from .measure import StateProbe
 from .monolith import osmotic_pressure
 from .packing import Packing, bidisperse_grid, check_separated
-from .solver import Equilibrium, SolveResult
+from .solver import Equilibrium, SolveResult, energy_measure
 
 __all__ = ["PackingConfig", "PackingModel"]
 
@@ -70,14 +69,15 @@ class PackingModel:
 
         # UFL coefficients of the material (DG0 functions when some particles have a core)
         self.materials = n_omega, chi, j0 = self._materials()
-        energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * ufl.dx
+        dx = energy_measure(mesh, config.degree)
+        energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * dx
         self.contact = ContactItem(
             self.V, self.mesh_data.facet_tags, self.packing.n_particles, law, self.box
         )
         self.solver = Equilibrium(
             self.u, energy, items=[self.contact], atol=config.atol, max_it=40
         )
-        self.probe = StateProbe(self.u, n_omega, chi, j0)
+        self.probe = StateProbe(self.u, n_omega, chi, j0, dx=dx)
         self.law = law
 
     def _materials(self):

@@ -48,7 +48,8 @@ from petsc4py import PETSc
 
 __all__ = [
     "DomainError", "EnergyItem", "Equilibrium", "FactorisationError", "SolveResult",
-    "cholesky_solve", "cholesky_solver", "factorise", "jacobian_points", "ldlt_inertia",
+    "ENERGY_QUADRATURE", "cholesky_solve", "cholesky_solver", "energy_measure", "factorise",
+    "jacobian_points", "ldlt_inertia", "node_points",
 ]
 
 
@@ -109,22 +110,43 @@ class SolveResult:
         return self
 
 
+# quadrature degree of the energy on P1 / P2 triangles: P1 has a constant integrand (one
+# point is exact); P2 has F linear in the cell, and degree 4 integrates its polynomial parts
+# exactly. The energy is defined where it is evaluated, so J > 1 is required at these points.
+ENERGY_QUADRATURE = {1: 1, 2: 4}
+
+
+def energy_measure(mesh, degree: int) -> ufl.Measure:
+    """``dx`` with the quadrature of :data:`ENERGY_QUADRATURE` for Lagrange ``degree``."""
+    return ufl.dx(domain=mesh, metadata={"quadrature_degree": ENERGY_QUADRATURE[degree]})
+
+
 def jacobian_points(degree: int) -> np.ndarray:
-    """Reference points where J is monitored: the midpoint for P1 (J is constant), the P2
-    nodes and midpoint for P2."""
+    """Reference points where J > 1 is required: the energy's quadrature points (for P1 the
+    midpoint, J being constant)."""
+    import basix
+
+    return basix.make_quadrature(basix.CellType.triangle, ENERGY_QUADRATURE[degree])[0]
+
+
+def node_points(degree: int) -> np.ndarray:
+    """The Lagrange nodes of a P2 triangle, where J > 0 is required (no inverted element);
+    J can come closer to 1 there than anywhere the energy looks."""
     if degree == 1:
-        return np.array([[1.0 / 3.0, 1.0 / 3.0]])
-    return np.array(
-        [[0, 0], [1, 0], [0, 1], [0.5, 0], [0.5, 0.5], [0, 0.5], [1 / 3, 1 / 3]], dtype=float
-    )
+        return np.zeros((0, 2))
+    return np.array([[0, 0], [1, 0], [0, 1], [0.5, 0], [0.5, 0.5], [0, 0.5]], dtype=float)
 
 
-def _fraction_to_boundary(F0: np.ndarray, G: np.ndarray, tau: float) -> float:
-    """Largest α ≤ 1 with det(F0 + α' G) > 1 for all α' ≤ α/τ (2D, vectorised over points).
+def _fraction_to_boundary(F0: np.ndarray, G: np.ndarray, tau: float, floor: float = 1.0
+                          ) -> float:
+    """Largest α ≤ 1 with det(F0 + α' G) > floor for all α' ≤ α/τ (2D, vectorised over
+    points).
 
-    det(F0 + αG) − 1 = c0 + c1 α + c2 α² with c0 = det F0 − 1 > 0.
+    det(F0 + αG) − floor = c0 + c1 α + c2 α² with c0 = det F0 − floor > 0.
     """
-    c0 = F0[:, 0, 0] * F0[:, 1, 1] - F0[:, 0, 1] * F0[:, 1, 0] - 1.0
+    if F0.size == 0:
+        return 1.0
+    c0 = F0[:, 0, 0] * F0[:, 1, 1] - F0[:, 0, 1] * F0[:, 1, 0] - floor
     c1 = F0[:, 0, 0] * G[:, 1, 1] + F0[:, 1, 1] * G[:, 0, 0] - F0[:, 0, 1] * G[:, 1, 0]
     c1 = c1 - F0[:, 1, 0] * G[:, 0, 1]
     c2 = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
@@ -311,6 +333,11 @@ class Equilibrium:
         self._step = fem.Function(V)
         self._gradu = fem.Expression(ufl.grad(u), points)
         self._gradw = fem.Expression(ufl.grad(self._step), points)
+        self._nodes = None  # P2: J > 0 at the nodes too
+        if degree > 1:
+            nodes = node_points(degree)
+            self._nodes = (fem.Expression(ufl.grad(u), nodes),
+                           fem.Expression(ufl.grad(self._step), nodes))
         self._mesh = mesh
 
         # lumped dry mass: the metric of the proximal shift, zero on Dirichlet dofs
@@ -346,9 +373,17 @@ class Equilibrium:
         local = np.linalg.det(F).min() if F.size else np.inf
         return float(self.comm.allreduce(local, MPI.MIN))
 
+    def _min_J_nodes(self) -> float:
+        if self._nodes is None:
+            return np.inf
+        F = self._nodes[0].eval(self._mesh, self._cells) + np.eye(self.gdim)
+        local = np.linalg.det(F).min() if F.size else np.inf
+        return float(self.comm.allreduce(local, MPI.MIN))
+
     def admissible(self) -> bool:
-        """Inside the domain: J > 1 everywhere and every item's own condition holds."""
-        if not self.min_J() > 1.0:
+        """Inside the domain: J > 1 where the energy is evaluated, no inverted element (P2:
+        J > 0 at the nodes), and every item's own condition holds."""
+        if not self.min_J() > 1.0 or not self._min_J_nodes() > 0.0:
             return False
         return all(getattr(item, "admissible", lambda: True)() for item in self.items)
 
@@ -500,6 +535,11 @@ class Equilibrium:
             F0 = self._gradu.eval(self._mesh, self._cells) + np.eye(2)
             G = self._gradw.eval(self._mesh, self._cells)
             alpha = _fraction_to_boundary(F0.reshape(-1, 2, 2), G.reshape(-1, 2, 2), self.tau)
+            if self._nodes is not None:
+                F0 = self._nodes[0].eval(self._mesh, self._cells) + np.eye(2)
+                G = self._nodes[1].eval(self._mesh, self._cells)
+                alpha = min(alpha, _fraction_to_boundary(
+                    F0.reshape(-1, 2, 2), G.reshape(-1, 2, 2), self.tau, floor=0.0))
         for item in self.items:
             alpha = min(alpha, item.max_step(self.u, self._step))
         alpha = self.comm.allreduce(alpha, MPI.MIN)

@@ -1,0 +1,261 @@
+"""Discretisation error at a fixed packing: one configuration carried to every mesh.
+
+Compressing each mesh on its own (``resolution.py``) takes each through its own
+rearrangements, so at a given Π the contact networks differ and μ of one packing moves by a
+few % for that reason alone. Here the packing is held fixed instead: the equilibrium of the
+finest mesh (h = 0.05, R = 6h; N = 16, NΩ = 1/133, seeds 1 and 2, at Π ≈ 2 and ≈ 6 NkT) is
+carried to every other mesh and re-equilibrated there in the same cell:
+
+* per particle, the current position x(X) of the fine mesh is interpolated (piecewise
+  linear over the particle's dry nodes, nearest node just outside the fine polygon) at the
+  other mesh's dry nodes, shifted by the difference of the two dry centres;
+* the result is only the starting point: the mesh then finds its own equilibrium. The skin
+  (R = 6h) is thicker on coarser meshes, so in the same cell they would sit at a higher Π;
+  the cell is therefore rescaled (secant on ln L, each point an equilibrium) until Π equals
+  the source's to 1e-4, and all quantities are compared at equal Π, like the paper's μ(Π);
+* the final state is checked converged, with no negative Hessian eigenvalue and the same
+  contact network (pairs of touching particles) as the source; one that rearranged is
+  flagged.
+
+Variants: h = 0.15, 0.1, 0.07, 0.05 (P1, graded), P2 at h = 0.1, uniform interior at h = 0.1.
+Errors are against h = 0.05 and against the Richardson limit of h = 0.1, 0.07, 0.05 (the
+observed order from the ratio of successive differences). μ is the linear-response modulus
+(one Hessian solve; the strain step is also reported). Cost: the wall time of the
+re-equilibration plus μ, and dofs.
+
+    python benchmarks/fixed_packing.py [--seeds 1,2] [--report-only]
+"""
+
+# isort: off
+import hydrogel_dolfinx  # noqa: F401
+
+# isort: on
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+from mpi4py import MPI
+from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+
+from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.ensemble import launch
+from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.monolith import compression_modulus
+
+OUT = Path("benchmarks/output/fixed_packing")
+N_SIDE, N_OMEGA = 4, 1 / 133
+SOURCE_H = 0.05
+LEVELS = {"low": 1.73, "high": None}  # φ of the snapshot (Π ≈ 2), or the final state (Π ≈ 6)
+TARGET = 6.0
+VARIANTS = {  # name -> (h, degree, interior spacing)
+    "h0.15": (0.15, 1, None), "h0.10": (0.10, 1, None), "h0.07": (0.07, 1, None),
+    "h0.05": (0.05, 1, None), "P2_h0.10": (0.10, 2, None), "uniform_h0.10": (0.10, 1, 0.10),
+}
+SPACING_SERIES = ("h0.10", "h0.07", "h0.05")
+RELAX_BUDGET = 400  # Newton iterations to relax a carried state (the protocol's long budget)
+P2_BUDGET = 100  # P2: the carried state folds a surface element (benchmarks/savings.py)
+PRESSURE_TOL = 1e-4  # |Π/Π_source − 1|: far below the differences studied (≥ 0.1 %)
+MATCH_STEPS = 8
+
+
+def source_run(seed: int) -> Path:
+    return launch(OUT / "sources", N_SIDE, "1/133", seed, TARGET, name=f"h0.05_seed{seed}",
+                  extra=["--surface-spacing", str(SOURCE_H), "--contact-range", "6",
+                         "--snapshots", str(LEVELS["low"])])
+
+
+def config(seed: int, h: float, degree: int, interior) -> PackingConfig:
+    return PackingConfig(n=N_SIDE, seed=seed, n_omega=N_OMEGA, surface_spacing=h,
+                         contact_range=6.0, degree=degree, interior_spacing=interior)
+
+
+def carry(source: PackingModel, target: PackingModel) -> np.ndarray:
+    """Displacement of ``target`` that puts its nodes where ``source``'s material is."""
+    Xs, xs = source.X, source.positions()
+    Xt = target.X
+    u = np.empty_like(Xt)
+    for k in range(source.packing.n_particles):
+        s, t = source.particle_of_dof == k, target.particle_of_dof == k
+        shift = source.packing.centers[k] - target.packing.centers[k]
+        points = Xt[t] + shift
+        linear = LinearNDInterpolator(Xs[s], xs[s])(points)
+        outside = np.isnan(linear[:, 0])
+        if np.any(outside):
+            linear[outside] = NearestNDInterpolator(Xs[s], xs[s])(points[outside])
+        u[t] = linear - Xt[t]
+    return u.ravel()
+
+
+def match_pressure(model: PackingModel, target: float, tol: float = PRESSURE_TOL):
+    """Rescale the cell (each trial an equilibrium) until Π = target; the secant on ln L
+    starts from the monolith's slope dΠ/d ln L = −2K."""
+    result = model.equilibrate()
+    iterations = result.iterations
+    lnL, p = [0.0], [model.measure()["pressure"] if result.converged else np.nan]
+    for _ in range(MATCH_STEPS):
+        if not result.converged or abs(p[-1] / target - 1.0) <= tol:
+            break
+        if len(p) == 1:
+            m = model.measure()
+            J = model.config.j0 / m["phi"]
+            slope = -2.0 * float(compression_modulus(J, model.config.n_omega))
+        else:
+            slope = (p[-1] - p[-2]) / (lnL[-1] - lnL[-2])
+        step = (target - p[-1]) / slope
+        model.deform_affine([np.exp(step)] * 2)
+        lnL.append(lnL[-1] + step)
+        result = model.equilibrate()
+        iterations += result.iterations
+        p.append(model.measure()["pressure"] if result.converged else np.nan)
+    converged = result.converged and abs(p[-1] / target - 1.0) <= tol
+    return converged, iterations, len(p) - 1
+
+
+def measure_variant(source: PackingModel, seed: int, name: str) -> dict:
+    h, degree, interior = VARIANTS[name]
+    model = PackingModel(config(seed, h, degree, interior), MPI.COMM_SELF)
+    model.set_state(carry(source, model), source.box)
+    model.solver.max_it = RELAX_BUDGET if degree == 1 else P2_BUDGET
+    t0 = time.perf_counter()
+    converged, iterations, rescales = match_pressure(model, source.measure()["pressure"])
+    relax = time.perf_counter() - t0
+    out = {"dofs": int(model.V.dofmap.index_map.size_global * 2), "converged": converged,
+           "iterations": iterations, "rescales": rescales, "relax_s": relax}
+    if not converged:
+        return out
+    out["negative_eigenvalues"] = model.negative_eigenvalues()
+    out["same_network"] = model.contact.contacts() == source.contact.contacts()
+    m = model.measure()
+    t0 = time.perf_counter()
+    mu_linear = shear_modulus_linear(PackingStrain(model)).mu
+    out["mu_linear_s"] = time.perf_counter() - t0
+    mu_step = shear_modulus_step(PackingStrain(model), 1e-4).mu
+    out.update(mu_linear=mu_linear, mu_step=mu_step, pressure=m["pressure"], phi=m["phi"],
+               skin_fraction=m["skin_fraction"], n_contacts=m["n_contacts"])
+    return out
+
+
+def richardson(values: list[float]) -> tuple[float, float]:
+    """(limit, order) from three levels with h ratios 0.1 : 0.07 : 0.05."""
+    h = np.array([VARIANTS[n][0] for n in SPACING_SERIES])
+    f = np.asarray(values)
+    d1, d2 = f[0] - f[1], f[1] - f[2]
+    if d1 * d2 <= 0 or abs(d2) < 1e-14:
+        return float("nan"), float("nan")
+    # equal ratio h1/h2 ≈ h2/h3 ≈ 1.4: p from d1/d2 = r^p
+    r = np.sqrt((h[0] / h[1]) * (h[1] / h[2]))
+    p = np.log(d1 / d2) / np.log(r)
+    return float(f[2] - d2 / ((h[1] / h[2]) ** p - 1.0)), float(p)
+
+
+def run(seeds) -> dict:
+    results = {}
+    for seed in seeds:
+        path = source_run(seed)
+        for level, phi in LEVELS.items():
+            state = None if phi is None else path / "snapshots" / f"phi_{phi:.3f}.npz"
+            source = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
+            if not source.equilibrate().converged:
+                raise RuntimeError(f"source seed {seed} {level} is not an equilibrium")
+            key = f"seed{seed}_{level}"
+            results[key] = {"pressure": source.measure()["pressure"], "variants": {}}
+            for name in VARIANTS:
+                print(f"{key}: {name} ...", flush=True)
+                results[key]["variants"][name] = measure_variant(source, seed, name)
+            (OUT / "fixed_packing.json").write_text(json.dumps(results, indent=1,
+                                                               default=float))
+    return results
+
+
+def report(results: dict) -> Path:
+    lines = [f"N = 16, NΩ = 1/133, R = 6h, the h = 0.05 equilibrium carried to every mesh; "
+             f"machine {platform.node()}. Error columns: relative to h = 0.05 and to the "
+             "Richardson limit of h = 0.1, 0.07, 0.05 (μ: linear response).", ""]
+    for key, entry in results.items():
+        v = entry["variants"]
+        series = [v[n].get("mu_linear", np.nan) for n in SPACING_SERIES]
+        limit, order = richardson(series)
+        ref = v["h0.05"].get("mu_linear", np.nan)
+        lines += [f"### {key.replace('_', ', ')}: Π = {entry['pressure']:.2f} NkT "
+                  f"(μ limit {limit:.4f}, observed order {order:.2f})", "",
+                  "| variant | dofs | its (rescales) | relax (s) | μ (s) | same network | "
+                  "neg. eig. | Π | φ | skin | μ linear | μ step | μ err vs h0.05 | "
+                  "μ err vs limit |",
+                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+        for name, r in v.items():
+            if not r.get("converged"):
+                lines.append(f"| {name} | {r['dofs']} | {r['iterations']} | "
+                             f"{r['relax_s']:.1f} | not converged | | | | | | | | | |")
+                continue
+            mu = r["mu_linear"]
+            lines.append(
+                f"| {name} | {r['dofs']} | {r['iterations']} ({r['rescales']}) | "
+                f"{r['relax_s']:.1f} | "
+                f"{r['mu_linear_s']:.2f} | {'yes' if r['same_network'] else 'NO'} | "
+                f"{r['negative_eigenvalues']} | {r['pressure']:.4f} | {r['phi']:.4f} | "
+                f"{r['skin_fraction']:.4f} | {mu:.4f} | {r['mu_step']:.4f} | "
+                f"{abs(mu / ref - 1):.2%} | {abs(mu / limit - 1):.2%} |")
+        lines.append("")
+    OUT.mkdir(parents=True, exist_ok=True)
+    path = OUT / "fixed_packing.md"
+    path.write_text("\n".join(lines))
+    _figure(results)
+    return path
+
+
+def _figure(results: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    for key, entry in results.items():
+        v = entry["variants"]
+        ref = v["h0.05"].get("mu_linear", np.nan)
+        names = [n for n in ("h0.15", "h0.10", "h0.07") if "mu_linear" in v[n]]
+        h = [VARIANTS[n][0] for n in names]
+        err = [abs(v[n]["mu_linear"] / ref - 1) for n in names]
+        cost = [v[n]["relax_s"] + v[n]["mu_linear_s"] for n in names]
+        line, = ax1.loglog(h, err, "o-", label=key.replace("_", ", "))
+        ax2.loglog(cost, err, "o-", color=line.get_color())
+        for n, marker in (("P2_h0.10", "s"), ("uniform_h0.10", "^")):
+            if "mu_linear" in v[n]:
+                e = abs(v[n]["mu_linear"] / ref - 1)
+                ax1.loglog([VARIANTS[n][0]], [e], marker, color=line.get_color(), mfc="none")
+                ax2.loglog([v[n]["relax_s"] + v[n]["mu_linear_s"]], [e], marker,
+                           color=line.get_color(), mfc="none")
+    for ax in (ax1, ax2):
+        ax.axhline(0.02, color="0.5", lw=0.8, ls="--")
+        ax.axhline(0.005, color="0.5", lw=0.8, ls=":")
+        ax.set_ylabel("|μ / μ(h = 0.05) − 1|")
+    ax1.set_xlabel("surface spacing h (R = 6h)")
+    ax2.set_xlabel("wall s: equilibria at the source's Π + μ (linear response)")
+    ax1.legend(fontsize=8, title="○ P1 graded, □ P2, △ uniform", title_fontsize=8)
+    fig.tight_layout()
+    fig.savefig(OUT / "fixed_packing.png", dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    p.add_argument("--seeds", default="1,2")
+    p.add_argument("--report-only", action="store_true")
+    a = p.parse_args(argv)
+    if MPI.COMM_WORLD.size != 1:
+        raise SystemExit("benchmarks/fixed_packing.py runs serially")
+    OUT.mkdir(parents=True, exist_ok=True)
+    if a.report_only:
+        results = json.loads((OUT / "fixed_packing.json").read_text())
+    else:
+        results = run([int(s) for s in a.seeds.split(",")])
+    print(report(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
