@@ -23,7 +23,7 @@ observed order from the ratio of successive differences). μ is the linear-respo
 (one Hessian solve; the strain step is also reported). Cost: the wall time of the
 re-equilibration plus μ, and dofs.
 
-    python benchmarks/fixed_packing.py [--seeds 1,2] [--report-only]
+    python benchmarks/fixed_packing.py [--seeds 1,2] [--report-only | --redo-failed]
 """
 
 # isort: off
@@ -112,7 +112,7 @@ def match_pressure(model: PackingModel, target: float, tol: float = PRESSURE_TOL
         iterations += result.iterations
         p.append(model.measure()["pressure"] if result.converged else np.nan)
     converged = result.converged and abs(p[-1] / target - 1.0) <= tol
-    return converged, iterations, len(p) - 1
+    return converged, iterations, len(p) - 1, int(result.reason)
 
 
 def measure_variant(source: PackingModel, seed: int, name: str) -> dict:
@@ -121,10 +121,11 @@ def measure_variant(source: PackingModel, seed: int, name: str) -> dict:
     model.set_state(carry(source, model), source.box)
     model.solver.max_it = RELAX_BUDGET if degree == 1 else P2_BUDGET
     t0 = time.perf_counter()
-    converged, iterations, rescales = match_pressure(model, source.measure()["pressure"])
+    converged, iterations, rescales, reason = match_pressure(
+        model, source.measure()["pressure"])
     relax = time.perf_counter() - t0
     out = {"dofs": int(model.V.dofmap.index_map.size_global * 2), "converged": converged,
-           "iterations": iterations, "rescales": rescales, "relax_s": relax}
+           "iterations": iterations, "rescales": rescales, "relax_s": relax, "reason": reason}
     if not converged:
         return out
     out["negative_eigenvalues"] = model.negative_eigenvalues()
@@ -152,8 +153,9 @@ def richardson(values: list[float]) -> tuple[float, float]:
     return float(f[2] - d2 / ((h[1] / h[2]) ** p - 1.0)), float(p)
 
 
-def run(seeds) -> dict:
-    results = {}
+def run(seeds, previous: dict | None = None) -> dict:
+    """Every variant, or (with ``previous``) only those that did not converge there."""
+    results = previous or {}
     for seed in seeds:
         path = source_run(seed)
         for level, phi in LEVELS.items():
@@ -162,13 +164,23 @@ def run(seeds) -> dict:
             if not source.equilibrate().converged:
                 raise RuntimeError(f"source seed {seed} {level} is not an equilibrium")
             key = f"seed{seed}_{level}"
-            results[key] = {"pressure": source.measure()["pressure"], "variants": {}}
+            entry = results.setdefault(key, {"variants": {}})
+            entry["pressure"] = source.measure()["pressure"]
             for name in VARIANTS:
+                if entry["variants"].get(name, {}).get("converged"):
+                    continue
                 print(f"{key}: {name} ...", flush=True)
                 results[key]["variants"][name] = measure_variant(source, seed, name)
             (OUT / "fixed_packing.json").write_text(json.dumps(results, indent=1,
                                                                default=float))
     return results
+
+
+def _reason_name(reason) -> str:
+    from petsc4py import PETSc
+
+    names = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items() if k.isupper()}
+    return names.get(reason, f"reason {reason}")
 
 
 def report(results: dict) -> Path:
@@ -189,7 +201,8 @@ def report(results: dict) -> Path:
         for name, r in v.items():
             if not r.get("converged"):
                 lines.append(f"| {name} | {r['dofs']} | {r['iterations']} | "
-                             f"{r['relax_s']:.1f} | not converged | | | | | | | | | |")
+                             f"{r['relax_s']:.1f} | not converged: "
+                             f"{_reason_name(r.get('reason'))} | | | | | | | | | |")
                 continue
             mu = r["mu_linear"]
             lines.append(
@@ -233,6 +246,12 @@ def _figure(results: dict) -> None:
         ax.axhline(0.02, color="0.5", lw=0.8, ls="--")
         ax.axhline(0.005, color="0.5", lw=0.8, ls=":")
         ax.set_ylabel("|μ / μ(h = 0.05) − 1|")
+    from matplotlib.ticker import NullFormatter, ScalarFormatter
+
+    ax1.set_xticks([0.07, 0.1, 0.15])
+    for ax in (ax1, ax2):
+        ax.xaxis.set_major_formatter(ScalarFormatter())
+        ax.xaxis.set_minor_formatter(NullFormatter())
     ax1.set_xlabel("surface spacing h (R = 6h)")
     ax2.set_xlabel("wall s: equilibria at the source's Π + μ (linear response)")
     ax1.legend(fontsize=8, title="○ P1 graded, □ P2, △ uniform", title_fontsize=8)
@@ -245,6 +264,8 @@ def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("--seeds", default="1,2")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--redo-failed", action="store_true",
+                   help="rerun only the variants that did not converge in the saved results")
     a = p.parse_args(argv)
     if MPI.COMM_WORLD.size != 1:
         raise SystemExit("benchmarks/fixed_packing.py runs serially")
@@ -252,7 +273,10 @@ def main(argv=None) -> int:
     if a.report_only:
         results = json.loads((OUT / "fixed_packing.json").read_text())
     else:
-        results = run([int(s) for s in a.seeds.split(",")])
+        previous = None
+        if a.redo_failed:
+            previous = json.loads((OUT / "fixed_packing.json").read_text())
+        results = run([int(s) for s in a.seeds.split(",")], previous)
     print(report(results))
     return 0
 
