@@ -8,7 +8,8 @@ below the differences studied). Variants:
 
 * **surface spacing** h = 0.15, 0.1, 0.07, 0.05 at R = 6h (the skin shrinks with h: this is
   the approach to the sharp-contact limit the model is meant to represent);
-* **element degree** P2 at h = 0.1; **interior grading** off (uniform h) at h = 0.1;
+* **interior grading** off (uniform h) at h = 0.1 (P2 is not a variant: with the node-pair
+  contact a P2 surface element folds, see ``savings.py`` and ``fixed_packing.py``);
 * **contact law** at h = 0.1: V0 × 0.1 and × 10, a = 8 and 16, cut-off rc/R = 1.25 and 2.
 
 Errors are taken against the finest spacing (h = 0.05) and, for the spacing series, also
@@ -54,7 +55,6 @@ VARIANTS = {  # in the order they run: the cheap and most informative first
     "rc2.0": ["--cutoff", "2.0"],
     "uniform_h0.10": ["--surface-spacing", "0.1", "--contact-range", "6",
                       "--interior-spacing", "0.1"],
-    "P2_h0.10": ["--surface-spacing", "0.1", "--contact-range", "6", "--degree", "2"],
 }
 SPACING = {"h0.15": 0.15, "h0.10": 0.10, "h0.07": 0.07, "h0.05": 0.05}
 REFERENCE = "h0.05"
@@ -155,13 +155,13 @@ def report(seeds) -> Path:
                     f"| {seed} | {q} | {', '.join(f'{x:.4f}' for x in vals)} | {ext:.4f} | "
                     f"{p:.2f} | {abs(vals[0] / ext - 1):.2e} | {abs(vals[2] / ext - 1):.2e} |")
         lines.append("")
-    # wall time against error in μ (spacing series, P2, uniform) at both levels
+    # wall time against error in μ (spacing series, uniform) at both levels
     fig, axes = plt.subplots(1, len(LEVELS), figsize=(5.2 * len(LEVELS), 3.8))
     for ax, level in zip(axes, LEVELS, strict=True):
         for (name, seed), e in table.items():
             v, ref = e[level], table.get((REFERENCE, seed), {}).get(level)
             if v is None or ref is None or name == REFERENCE or name not in (
-                    *SPACING, "P2_h0.10", "uniform_h0.10"):
+                    *SPACING, "uniform_h0.10"):
                 continue
             err = abs(v["mu_step"] / ref["mu_step"] - 1)
             ax.loglog(e["work"], max(err, 1e-6), "o" if seed == seeds[0] else "s",
