@@ -23,7 +23,9 @@ observed order from the ratio of successive differences). μ is the linear-respo
 (one Hessian solve; the strain step is also reported). Cost: the wall time of the
 re-equilibration plus μ, and dofs.
 
-    python benchmarks/fixed_packing.py [--seeds 1,2] [--report-only | --redo-failed]
+    python benchmarks/fixed_packing.py [--seeds 1,2,3,4] [--report-only | --redo-failed]
+
+Variants already in ``output/fixed_packing/fixed_packing.json`` are kept (the run resumes).
 """
 
 # isort: off
@@ -153,9 +155,10 @@ def richardson(values: list[float]) -> tuple[float, float]:
     return float(f[2] - d2 / ((h[1] / h[2]) ** p - 1.0)), float(p)
 
 
-def run(seeds, previous: dict | None = None) -> dict:
-    """Every variant, or (with ``previous``) only those that did not converge there."""
-    results = previous or {}
+def run(seeds, results: dict, redo_failed: bool = False) -> dict:
+    """Every variant missing from ``results`` (and, with ``redo_failed``, every one that did
+    not converge there); the table is saved after each seed's level, so a stopped run
+    resumes."""
     for seed in seeds:
         path = source_run(seed)
         for level, phi in LEVELS.items():
@@ -167,13 +170,48 @@ def run(seeds, previous: dict | None = None) -> dict:
             entry = results.setdefault(key, {"variants": {}})
             entry["pressure"] = source.measure()["pressure"]
             for name in VARIANTS:
-                if entry["variants"].get(name, {}).get("converged"):
+                done = entry["variants"].get(name)
+                if done is not None and (done.get("converged") or not redo_failed):
                     continue
                 print(f"{key}: {name} ...", flush=True)
                 results[key]["variants"][name] = measure_variant(source, seed, name)
             (OUT / "fixed_packing.json").write_text(json.dumps(results, indent=1,
                                                                default=float))
     return results
+
+
+def error_summary(results: dict) -> list[str]:
+    """Each variant's μ error against h = 0.05 over the states carried (all, then per Π
+    level): the figure a resolution must be judged by, since one state's error moves with
+    its soft modes."""
+    lines = ["| variant | states | converged | dofs | cost (s): relax + μ, mean | "
+             "μ err, mean ± s.e. | mean abs. μ err | largest abs. μ err |", "|---" * 8 + "|"]
+    for name in VARIANTS:
+        for level in (None, *LEVELS):
+            errors, cost, dofs, total = [], [], [], 0
+            for key, entry in results.items():
+                r, ref = entry["variants"].get(name), entry["variants"].get("h0.05", {})
+                if r is None or "mu_linear" not in ref or (
+                        level is not None and not key.endswith(level)):
+                    continue
+                total += 1
+                dofs.append(r["dofs"])
+                if r.get("converged"):
+                    errors.append(r["mu_linear"] / ref["mu_linear"] - 1.0)
+                    cost.append(r["relax_s"] + r["mu_linear_s"])
+            if not total:
+                continue
+            e = np.asarray(errors)
+            stats = "| | |"
+            if e.size:
+                se = f"{e.std(ddof=1) / np.sqrt(e.size):.2%}" if e.size > 1 else "—"
+                stats = (f"{e.mean():+.2%} ± {se} | {np.abs(e).mean():.2%} | "
+                         f"{np.abs(e).max():.2%} |")
+            states = "all" if level is None else f"Π ≈ {'2' if level == 'low' else '6'}"
+            lines.append(f"| {name if level is None else ''} | {states} | {e.size} of {total} "
+                         f"| {np.mean(dofs):.0f} | {np.mean(cost) if cost else np.nan:.1f} | "
+                         f"{stats}")
+    return lines
 
 
 def _reason_name(reason) -> str:
@@ -186,7 +224,8 @@ def _reason_name(reason) -> str:
 def report(results: dict) -> Path:
     lines = [f"N = 16, NΩ = 1/133, R = 6h, the h = 0.05 equilibrium carried to every mesh; "
              f"machine {platform.node()}. Error columns: relative to h = 0.05 and to the "
-             "Richardson limit of h = 0.1, 0.07, 0.05 (μ: linear response).", ""]
+             "Richardson limit of h = 0.1, 0.07, 0.05 (μ: linear response).", "",
+             "### Every state: μ against h = 0.05", "", *error_summary(results), ""]
     for key, entry in results.items():
         v = entry["variants"]
         series = [v[n].get("mu_linear", np.nan) for n in SPACING_SERIES]
@@ -270,13 +309,10 @@ def main(argv=None) -> int:
     if MPI.COMM_WORLD.size != 1:
         raise SystemExit("benchmarks/fixed_packing.py runs serially")
     OUT.mkdir(parents=True, exist_ok=True)
-    if a.report_only:
-        results = json.loads((OUT / "fixed_packing.json").read_text())
-    else:
-        previous = None
-        if a.redo_failed:
-            previous = json.loads((OUT / "fixed_packing.json").read_text())
-        results = run([int(s) for s in a.seeds.split(",")], previous)
+    saved = OUT / "fixed_packing.json"
+    results = json.loads(saved.read_text()) if saved.exists() else {}
+    if not a.report_only:
+        results = run([int(s) for s in a.seeds.split(",")], results, a.redo_failed)
     print(report(results))
     return 0
 

@@ -7,7 +7,15 @@ step: the relaxation after the affine step, including its inertia check), second
 iteration, seconds per μ (both routes), and the peak resident memory of the process (per
 rank). Exponents come from least-squares fits of log time against log dofs.
 
-    python benchmarks/scaling.py [--sizes 4,6,8,12] [--ranks 1,2] [--report-only]
+Large packings need hours to reach Π = 0.5, so ``--budget S`` (default 1800) stops each run
+segment after S seconds; it stays resumable (a later call continues it). To compare runs of
+different lengths every figure is also given over a common window, the first K compression
+states of every run, and the 2-rank speed-up over the states both runs share (same φ and Π:
+the two runs follow the same path until a rearrangement goes another way). μ is measured
+only above Π = 0.01 (a rigid packing), so a run stopped before that has no μ time.
+
+    python benchmarks/scaling.py [--sizes 4,6,8,12,16] [--ranks 1,2] [--budget S]
+                                 [--report-only]
 """
 
 # isort: off
@@ -16,8 +24,10 @@ import hydrogel_dolfinx  # noqa: F401
 # isort: on
 import argparse
 import json
+import os
 import platform
 import resource
+import signal
 import subprocess
 import sys
 import time
@@ -32,7 +42,7 @@ TARGET = 0.5
 N_OMEGA = "1/133"
 
 
-def run_one(n: int, ranks: int) -> Path:
+def run_one(n: int, ranks: int, budget: float | None = None) -> Path:
     path = OUT / "runs" / f"n{n}_np{ranks}"
     info = path / "run.json"
     if info.exists() and json.loads(info.read_text()).get("status") == "completed":
@@ -49,19 +59,36 @@ def run_one(n: int, ranks: int) -> Path:
     before = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
     t0 = time.perf_counter()
     with open(path.parent / f"{path.name}.log", "a") as log:
-        subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False)
+        proc = subprocess.Popen(cmd, stdout=log, stderr=subprocess.STDOUT,
+                                start_new_session=True)
+        try:
+            proc.wait(timeout=budget)
+        except subprocess.TimeoutExpired:
+            # the checkpoint is written atomically after every state: stopping loses at
+            # most the state in progress, and --resume continues from the last one
+            os.killpg(proc.pid, signal.SIGTERM)
+            proc.wait()
+            print(f"N = {n * n}, {ranks} rank(s): stopped after the {budget:g} s budget "
+                  "(resumable)", flush=True)
     peak = resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss
-    (path / "process.json").write_text(json.dumps({
-        "wall_s": time.perf_counter() - t0,
-        # ru_maxrss (kB) is the largest single child: one rank, not the sum
-        "peak_rss_MB_per_rank": (peak if peak > before else float("nan")) / 1024.0}))
+    record = path / "process.json"
+    old = json.loads(record.read_text()) if record.exists() else {}
+    # ru_maxrss (kB) is the largest single child: one rank, not the sum; a resumed run
+    # keeps the largest over its segments
+    segment_peak = (peak if peak > before else float("nan")) / 1024.0
+    peaks = [v for v in (old.get("peak_rss_MB_per_rank"), segment_peak)
+             if v is not None and np.isfinite(v)]
+    record.write_text(json.dumps({
+        "wall_s": (old.get("wall_s") or 0.0) + time.perf_counter() - t0,
+        "peak_rss_MB_per_rank": max(peaks) if peaks else float("nan")}))
     return path
 
 
-def measure(path: Path) -> dict:
+def measure(path: Path, window: int | None = None) -> dict:
+    """Cost figures of one run, over all its compression states or over the first `window`."""
     run = load_run(path)
     c = run["columns"]
-    steps = slice(1, None)  # row 0: jamming stage + first relaxation
+    steps = slice(1, None if window is None else 1 + window)  # row 0: jamming + relaxation
     proc = json.loads((path / "process.json").read_text()) if (
         path / "process.json").exists() else {}
     its = c["snes_iterations"][steps]
@@ -70,12 +97,36 @@ def measure(path: Path) -> dict:
     return {
         "status": run["status"], "dofs": run["info"]["mesh"]["dofs"],
         "surface_nodes": run["info"]["mesh"]["surface_nodes"], "states": int(wall.size),
+        "pressure": float(c["pressure"][steps][-1]) if wall.size else float("nan"),
+        "first_s": float(c["wall_s"][0]), "first_its": int(c["snes_iterations"][0]),
         "s_per_equilibrium": float(np.median(wall)), "s_per_iteration": float(
             np.sum(wall) / max(np.sum(its), 1)), "its_per_equilibrium": float(np.mean(its)),
         "s_per_mu": float(np.median(mu[mu > 0])) if np.any(mu > 0) else float("nan"),
-        "run_s": float(run["info"].get("wall_s", np.nan)),
+        # all accepted states, row 0 and μ included (rejected trial steps are not in the table;
+        # run.json's wall_s covers only the last segment of a resumed run)
+        "run_s": float(np.sum(c["wall_s"]) + np.sum(c["shear_wall_s"])),
         "peak_rss_MB_per_rank": proc.get("peak_rss_MB_per_rank", float("nan")),
     }
+
+
+def shared_states(a: Path, b: Path, rtol: float = 1e-8) -> int:
+    """How many leading compression states two runs share (same φ and Π to `rtol`)."""
+    ca, cb = load_run(a)["columns"], load_run(b)["columns"]
+    k = min(ca["phi"].size, cb["phi"].size)
+    same = (np.isclose(ca["phi"][:k], cb["phi"][:k], rtol=rtol, atol=0.0)
+            & np.isclose(ca["pressure"][:k], cb["pressure"][:k], rtol=1e-6, atol=1e-12))
+    return int(np.argmin(same)) if not same.all() else k
+
+
+def shared_speedup(a: Path, b: Path) -> tuple[int, float, float]:
+    """States shared by runs a (1 rank) and b, and b's speed-up over them (time, iteration)."""
+    k = shared_states(a, b) - 1  # compression states past row 0
+    if k < 1:
+        return 0, float("nan"), float("nan")
+    ma, mb = measure(a, k), measure(b, k)
+    ta, tb = ma["s_per_iteration"] * ma["its_per_equilibrium"], (
+        mb["s_per_iteration"] * mb["its_per_equilibrium"])
+    return k, ta / tb, ma["s_per_iteration"] / mb["s_per_iteration"]
 
 
 def fit_exponent(x, y) -> float:
@@ -86,58 +137,99 @@ def fit_exponent(x, y) -> float:
     return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
 
 
+def _row(n: int, p: int, r: dict) -> str:
+    return (f"| {n * n} | {p} | {r['dofs']} | {r['states']} | {r['pressure']:.3g} | "
+            f"{r['s_per_equilibrium']:.3g} | {r['its_per_equilibrium']:.3g} | "
+            f"{r['s_per_iteration']:.3g} | {r['s_per_mu']:.3g} |")
+
+
+def _fits(rows: dict, mu: bool = True) -> str:
+    dofs = [r["dofs"] for r in rows.values()]
+    keys = [("s_per_equilibrium", "per equilibrium"), ("s_per_iteration", "per SNES iteration")]
+    keys += [("s_per_mu", "per μ")] if mu else []
+    return ", ".join(f"{label} b = {fit_exponent(dofs, [r[key] for r in rows.values()]):.2f}"
+                     for key, label in keys)
+
+
 def report(sizes, ranks) -> Path:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    rows = {}
-    for n in sizes:
-        for p in ranks:
-            path = OUT / "runs" / f"n{n}_np{p}"
-            if (path / "compression.csv").exists():
-                rows[(n, p)] = measure(path)
-    lines = [f"NΩ = {N_OMEGA}, seed 1, default resolution, jamming → Π = {TARGET:g} NkT; "
-             f"machine {platform.node()} ({platform.machine()}, 2 cores). Medians over the "
-             "compression states; s/iteration = total step time / total SNES iterations.", "",
-             "| N | ranks | dofs | surface nodes | states | status | s/equilibrium | "
-             "SNES its/equilibrium | s/iteration | s/μ (both routes) | run (s) | peak RSS/rank "
-             "(MB) |", "|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    paths = {(n, p): OUT / "runs" / f"n{n}_np{p}" for n in sizes for p in ranks}
+    rows = {k: measure(v) for k, v in paths.items() if (v / "compression.csv").exists()}
+    rows = {k: r for k, r in rows.items() if r["states"] > 0}
+    first = {k: measure(v) for k, v in paths.items() if (v / "compression.csv").exists()}
+    head = ("| N | ranks | dofs | states | Π reached | s/equilibrium | SNES its/equilibrium | "
+            "s/iteration | s/μ (both routes) |")
+    lines = [f"NΩ = {N_OMEGA}, seed 1, default resolution, jamming → Π = {TARGET:g} NkT "
+             "(large N: as far as the time budget went, resumable); machine "
+             f"{platform.node()} ({platform.machine()}, 2 cores). Medians over the compression "
+             "states; s/iteration = total step time / total SNES iterations.", "",
+             "### Every state of each run", "",
+             head + " status | first state: s (its) | accepted states (s) | peak RSS/rank "
+             "(MB) |", "|---" * 13 + "|"]
     for (n, p), r in rows.items():
-        lines.append(
-            f"| {n * n} | {p} | {r['dofs']} | {r['surface_nodes']} | {r['states']} | "
-            f"{r['status']} | {r['s_per_equilibrium']:.3g} | {r['its_per_equilibrium']:.3g} | "
-            f"{r['s_per_iteration']:.3g} | {r['s_per_mu']:.3g} | {r['run_s']:.0f} | "
-            f"{r['peak_rss_MB_per_rank']:.0f} |")
-    for n in sizes:
-        for p in ranks:
-            path = OUT / "runs" / f"n{n}_np{p}"
-            if (path / "run.json").exists() and (n, p) not in rows:
-                status = json.loads((path / "run.json").read_text()).get("status")
-                lines.append(f"| {n * n} | {p} | | | 0 | {status}: no state past jamming "
-                             "converged (see the run's log) | | | | | | |")
-    # only finished runs enter the fit: an interrupted one may have run beside other jobs
+        lines.append(_row(n, p, r) + f" {r['status']} | {r['first_s']:.0f} ({r['first_its']}) "
+                     f"| {r['run_s']:.0f} | {r['peak_rss_MB_per_rank']:.0f} |")
+    for key, path in paths.items():
+        if (path / "run.json").exists() and key not in rows:
+            status = json.loads((path / "run.json").read_text()).get("status")
+            r = first.get(key)
+            note = (f"{r['first_s']:.0f} ({r['first_its']})" if r else "not finished")
+            peak = f"{r['peak_rss_MB_per_rank']:.0f}" if r else ""
+            lines.append(f"| {key[0] ** 2} | {key[1]} | {r['dofs'] if r else ''} | 0 | | | | | "
+                         f"| {status}: no compression state yet | {note} | | {peak} |")
+    # only finished runs enter this fit: an interrupted one may have run beside other jobs
     serial = {n: r for (n, p), r in rows.items() if p == 1 and r["status"] == "completed"}
-    dofs = [r["dofs"] for r in serial.values()]
-    lines += ["", f"Fitted exponents (time ∝ dofs^b, serial, completed runs: N = "
-              f"{', '.join(str(n * n) for n in serial)}): "
-              f"per equilibrium b = {fit_exponent(dofs, [r['s_per_equilibrium'] for r in serial.values()]):.2f}, "  # noqa: E501
-              f"per SNES iteration b = {fit_exponent(dofs, [r['s_per_iteration'] for r in serial.values()]):.2f}, "  # noqa: E501
-              f"per μ b = {fit_exponent(dofs, [r['s_per_mu'] for r in serial.values()]):.2f}."]
+    lines += ["", f"Fitted exponents (time ∝ dofs^b; serial completed runs, N = "
+              f"{', '.join(str(n * n) for n in serial)}): {_fits(serial)}."]
+    # time per SNES iteration hardly depends on the path, so unfinished runs count here
+    every = {n: r for (n, p), r in rows.items() if p == 1}
+    lines += [f"Per SNES iteration over every serial run, finished or not (N = "
+              f"{', '.join(str(n * n) for n in every)}): b = "
+              f"{fit_exponent([r['dofs'] for r in every.values()], [r['s_per_iteration'] for r in every.values()]):.2f}."]  # noqa: E501
+    window = min((r["states"] for r in rows.values()), default=0)
+    if window > 0:
+        win = {k: measure(paths[k], window) for k in rows}
+        lines += ["", (f"### The first {window} compression states of every run" if window > 1
+                         else "### The first compression state of every run"), "",
+                  head, "|---" * 9 + "|"]
+        lines += [_row(n, p, r) for (n, p), r in win.items()]
+        serial_win = {n: r for (n, p), r in win.items() if p == 1}
+        # μ is measured only above Π = 0.01 (a rigid packing): in a short window it rests on
+        # one or two early states, or none, so it is fitted over complete runs only
+        lines += ["", f"Fitted exponents over this window (serial, N = "
+                  f"{', '.join(str(n * n) for n in serial_win)}): "
+                  f"{_fits(serial_win, mu=False)}."]
+    else:
+        serial_win = {}
+    lines += [""]
     for n in sizes:
         if (n, 1) in rows and (n, 2) in rows:
-            a, b = rows[(n, 1)], rows[(n, 2)]
-            lines.append(f"2-rank speed-up at N = {n * n}: per SNES iteration "
-                         f"{a['s_per_iteration'] / b['s_per_iteration']:.2f}, per run "
-                         f"{a['run_s'] / b['run_s']:.2f}.")
+            k, per_state, per_it = shared_speedup(paths[(n, 1)], paths[(n, 2)])
+            whole = rows[(n, 1)]["s_per_iteration"] / rows[(n, 2)]["s_per_iteration"]
+            both = all(rows[(n, q)]["status"] == "completed" for q in (1, 2))
+            run = (f"; whole run {rows[(n, 1)]['run_s'] / rows[(n, 2)]['run_s']:.2f}"
+                   if both else "")
+            lines.append(f"2-rank speed-up at N = {n * n}: over the {k} state{'s' * (k != 1)} both "
+                         "runs share "
+                         f"{per_state:.2f} (time), {per_it:.2f} (per SNES iteration); per SNES "
+                         f"iteration over every state {whole:.2f}{run}.")
     fig, ax = plt.subplots(figsize=(5.2, 3.8))
-    for key, label in (("s_per_equilibrium", "per equilibrium"),
-                       ("s_per_iteration", "per SNES iteration"), ("s_per_mu", "per μ")):
-        ax.loglog(dofs, [r[key] for r in serial.values()], "o-", label=label)
+    for (key, label), colour in zip((("s_per_equilibrium", "per equilibrium"),
+                                     ("s_per_iteration", "per SNES iteration"),
+                                     ("s_per_mu", "per μ")), ("C0", "C1", "C2"), strict=True):
+        ax.loglog([r["dofs"] for r in serial_win.values()],
+                  [r[key] for r in serial_win.values()], "o-", color=colour,
+                  label=f"{label}, 1 rank")
+        two = {n: r for (n, p), r in win.items() if p == 2} if window else {}
+        ax.loglog([r["dofs"] for r in two.values()], [r[key] for r in two.values()], "s--",
+                  color=colour, alpha=0.6, label=f"{label}, 2 ranks")
     ax.set_xlabel("dofs")
-    ax.set_ylabel("wall time (s), 1 rank")
-    ax.legend(fontsize=8)
+    ax.set_ylabel(f"wall time (s), first {window} states")
+    ax.legend(fontsize=7)
     fig.tight_layout()
     OUT.mkdir(parents=True, exist_ok=True)
     fig.savefig(OUT / "scaling.png", dpi=110)
@@ -148,18 +240,22 @@ def report(sizes, ranks) -> Path:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--sizes", default="4,6,8,12", help="particles per side")
+    p.add_argument("--sizes", default="4,6,8,12,16", help="particles per side")
     p.add_argument("--ranks", default="1,2")
+    p.add_argument("--budget", type=float, default=1800.0,
+                   help="seconds per run segment (default 1800; the run stays resumable)")
     p.add_argument("--report-only", action="store_true")
     a = p.parse_args(argv)
     sizes = [int(s) for s in a.sizes.split(",")]
     ranks = [int(s) for s in a.ranks.split(",")]
+    if a.budget is not None and a.budget <= 0:
+        p.error("--budget must be positive")
     if not a.report_only:
         for n in sizes:
             for r in ranks:
-                # two ranks only where the problem is large enough to matter
-                if r == 1 or n == max(s for s in sizes if s <= 8):
-                    run_one(n, r)
+                # 2 ranks from N = 36 up: below that the problem is too small to split
+                if r == 1 or n >= 6:
+                    run_one(n, r, a.budget)
     print(report(sizes, ranks))
     return 0
 

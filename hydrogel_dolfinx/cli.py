@@ -198,8 +198,8 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
              "min(0.1, R/(2 sqrt(J0))))")
     arg("--resolution", default="default", choices=("default", "medium", "fine"),
         help="surface spacing h = 0.1 / 0.07 / 0.05 with R = 6h, where --surface-spacing and "
-             "--contact-range are not given (μ about 7-10 / 1-6 %% above h = 0.05 for "
-             "16 particles, benchmarks/RESULTS.md)")
+             "--contact-range are not given (μ of one 16-particle packing state differs from "
+             "h = 0.05 by 4.6 / 2.6 %% on average, at most 15 / 7 %%; benchmarks/RESULTS.md)")
     arg("--interior-spacing", type=float, default=None,
         help="interior element size (default min(0.5, 6h))")
     arg("--degree", type=int, default=1, choices=(1, 2),
