@@ -158,9 +158,8 @@ def report(sizes, ranks) -> Path:
     import matplotlib.pyplot as plt
 
     paths = {(n, p): OUT / "runs" / f"n{n}_np{p}" for n in sizes for p in ranks}
-    rows = {k: measure(v) for k, v in paths.items() if (v / "compression.csv").exists()}
-    rows = {k: r for k, r in rows.items() if r["states"] > 0}
     first = {k: measure(v) for k, v in paths.items() if (v / "compression.csv").exists()}
+    rows = {k: r for k, r in first.items() if r["states"] > 0}  # past the first state
     head = ("| N | ranks | dofs | states | Π reached | s/equilibrium | SNES its/equilibrium | "
             "s/iteration | s/μ (both routes) |")
     lines = [f"NΩ = {N_OMEGA}, seed 1, default resolution, jamming → Π = {TARGET:g} NkT "
