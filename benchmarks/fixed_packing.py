@@ -23,7 +23,8 @@ observed order from the ratio of successive differences). μ is the linear-respo
 (one Hessian solve; the strain step is also reported). Cost: the wall time of the
 re-equilibration plus μ, and dofs.
 
-    python benchmarks/fixed_packing.py [--seeds 1,2,3,4] [--report-only | --redo-failed]
+    python benchmarks/fixed_packing.py [--seeds 1,2,3,4] [--workers 2]
+    python benchmarks/fixed_packing.py --report-only | --redo-failed
 
 Variants already in ``output/fixed_packing/fixed_packing.json`` are kept (the run resumes).
 """
@@ -155,28 +156,51 @@ def richardson(values: list[float]) -> tuple[float, float]:
     return float(f[2] - d2 / ((h[1] / h[2]) ** p - 1.0)), float(p)
 
 
-def run(seeds, results: dict, redo_failed: bool = False) -> dict:
-    """Every variant missing from ``results`` (and, with ``redo_failed``, every one that did
-    not converge there); the table is saved after each seed's level, so a stopped run
-    resumes."""
-    for seed in seeds:
-        path = source_run(seed)
-        for level, phi in LEVELS.items():
-            state = None if phi is None else path / "snapshots" / f"phi_{phi:.3f}.npz"
-            source = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
-            if not source.equilibrate().converged:
-                raise RuntimeError(f"source seed {seed} {level} is not an equilibrium")
-            key = f"seed{seed}_{level}"
-            entry = results.setdefault(key, {"variants": {}})
-            entry["pressure"] = source.measure()["pressure"]
-            for name in VARIANTS:
-                done = entry["variants"].get(name)
-                if done is not None and (done.get("converged") or not redo_failed):
-                    continue
-                print(f"{key}: {name} ...", flush=True)
-                results[key]["variants"][name] = measure_variant(source, seed, name)
-            (OUT / "fixed_packing.json").write_text(json.dumps(results, indent=1,
-                                                               default=float))
+def seed_results(seed: int, done: dict, redo_failed: bool = False) -> dict:
+    """The entries ``seed<seed>_<level>`` of the results: ``done``'s, plus every variant
+    missing there (and, with ``redo_failed``, every one that did not converge)."""
+    path = source_run(seed)
+    out = {}
+    for level, phi in LEVELS.items():
+        state = None if phi is None else path / "snapshots" / f"phi_{phi:.3f}.npz"
+        source = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
+        if not source.equilibrate().converged:
+            raise RuntimeError(f"source seed {seed} {level} is not an equilibrium")
+        key = f"seed{seed}_{level}"
+        entry = out[key] = {"variants": dict(done.get(key, {}).get("variants", {}))}
+        entry["pressure"] = source.measure()["pressure"]
+        for name in VARIANTS:
+            old = entry["variants"].get(name)
+            if old is not None and (old.get("converged") or not redo_failed):
+                continue
+            print(f"{key}: {name} ...", flush=True)
+            entry["variants"][name] = measure_variant(source, seed, name)
+    return out
+
+
+def run(seeds, results: dict, redo_failed: bool = False, workers: int = 1) -> dict:
+    """:func:`seed_results` for every seed, ``workers`` seeds at a time (each source is its
+    own compression process, each seed's variants one more process); the table is saved
+    after each seed, so a stopped run resumes."""
+    saved = OUT / "fixed_packing.json"
+
+    def save(entries):
+        results.update(entries)
+        saved.write_text(json.dumps(results, indent=1, default=float))
+
+    if workers == 1:
+        for seed in seeds:
+            save(seed_results(seed, results, redo_failed))
+        return results
+    from concurrent.futures import ProcessPoolExecutor, ThreadPoolExecutor, as_completed
+    from multiprocessing import get_context
+
+    with ThreadPoolExecutor(workers) as pool:  # the sources first: the bulk of the work
+        list(pool.map(source_run, seeds))
+    with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
+        jobs = [pool.submit(seed_results, seed, results, redo_failed) for seed in seeds]
+        for job in as_completed(jobs):
+            save(job.result())
     return results
 
 
@@ -305,6 +329,7 @@ def main(argv=None) -> int:
     p.add_argument("--report-only", action="store_true")
     p.add_argument("--redo-failed", action="store_true",
                    help="rerun only the variants that did not converge in the saved results")
+    p.add_argument("--workers", type=int, default=1, help="seeds at a time (processes)")
     a = p.parse_args(argv)
     if MPI.COMM_WORLD.size != 1:
         raise SystemExit("benchmarks/fixed_packing.py runs serially")
@@ -312,7 +337,8 @@ def main(argv=None) -> int:
     saved = OUT / "fixed_packing.json"
     results = json.loads(saved.read_text()) if saved.exists() else {}
     if not a.report_only:
-        results = run([int(s) for s in a.seeds.split(",")], results, a.redo_failed)
+        results = run([int(s) for s in a.seeds.split(",")], results, a.redo_failed,
+                      a.workers)
     print(report(results))
     return 0
 
