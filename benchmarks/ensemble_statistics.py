@@ -27,7 +27,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrogel_dolfinx.cli import _parse_seeds
+from hydrogel_dolfinx.cli import parse_seeds
 from hydrogel_dolfinx.ensemble import bin_by_pressure, load_run, run_dir, tangent_states
 from hydrogel_dolfinx.plots import fraction_label
 
@@ -135,7 +135,7 @@ def main(argv=None) -> int:
     p.add_argument("--n-omega", default="1/20,1/133,1/754")
     p.add_argument("--out", type=Path, default=Path("results/ens36"))
     a = p.parse_args(argv)
-    lines = statistics(a.out, a.n, _parse_seeds(a.seeds), a.n_omega.split(","))
+    lines = statistics(a.out, a.n, parse_seeds(a.seeds), a.n_omega.split(","))
     OUT.mkdir(parents=True, exist_ok=True)
     path = OUT / f"ensemble_N{a.n * a.n}.md"
     path.write_text("\n".join(lines) + "\n")

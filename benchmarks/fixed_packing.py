@@ -3,7 +3,7 @@
 Compressing each mesh on its own (``resolution.py``) takes each through its own
 rearrangements, so at a given Π the contact networks differ and μ of one packing moves by a
 few % for that reason alone. Here the packing is held fixed instead: the equilibrium of the
-finest mesh (h = 0.05, R = 6h; N = 16, NΩ = 1/133, seeds 1 and 2, at Π ≈ 2 and ≈ 6 NkT) is
+finest mesh (h = 0.05, R = 6h; N = 16, NΩ = 1/133, seeds 1–12, at Π ≈ 2 and ≈ 6 NkT) is
 carried to every other mesh and re-equilibrated there in the same cell:
 
 * per particle, the current position x(X) of the fine mesh is interpolated (piecewise
@@ -23,7 +23,7 @@ observed order from the ratio of successive differences). μ is the linear-respo
 (one Hessian solve; the strain step is also reported). Cost: the wall time of the
 re-equilibration plus μ, and dofs.
 
-    python benchmarks/fixed_packing.py [--seeds 1,2,3,4] [--workers 2]
+    python benchmarks/fixed_packing.py [--seeds 1-12] [--workers 2]
     python benchmarks/fixed_packing.py --report-only | --redo-failed
 
 Variants already in ``output/fixed_packing/fixed_packing.json`` are kept (the run resumes).
@@ -44,8 +44,9 @@ from mpi4py import MPI
 from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
 
 from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+from hydrogel_dolfinx.cli import parse_seeds
 from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.ensemble import launch
+from hydrogel_dolfinx.ensemble import launch, tangent_states
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.monolith import compression_modulus
 
@@ -204,15 +205,26 @@ def run(seeds, results: dict, redo_failed: bool = False, workers: int = 1) -> di
     return results
 
 
+def _tangent(r: dict) -> bool:
+    """μ of this state is a tangent modulus: both routes agree (the criterion of
+    :func:`hydrogel_dolfinx.ensemble.tangent_states`); near a fold the linear response
+    picks up a soft mode and is no modulus of a finite strain."""
+    mu = np.array([r.get("mu_linear", np.nan), r.get("mu_step", np.nan)], dtype=float)
+    return bool(tangent_states({"mu_linear": mu[:1], "mu_step": mu[1:],
+                                "pressure": mu[:1]})[0])
+
+
 def error_summary(results: dict) -> list[str]:
     """Each variant's μ error against h = 0.05 over the states carried (all, then per Π
     level): the figure a resolution must be judged by, since one state's error moves with
-    its soft modes."""
-    lines = ["| variant | states | converged | dofs | cost (s): relax + μ, mean | "
-             "μ err, mean ± s.e. | mean abs. μ err | largest abs. μ err |", "|---" * 8 + "|"]
+    its soft modes. Only states where μ is a tangent modulus on both meshes count; the
+    others are counted apart."""
+    lines = ["| variant | states | converged | not tangent | dofs | cost (s): relax + μ, "
+             "mean | μ err, mean ± s.e. | mean abs. μ err | largest abs. μ err |",
+             "|---" * 9 + "|"]
     for name in VARIANTS:
         for level in (None, *LEVELS):
-            errors, cost, dofs, total = [], [], [], 0
+            errors, cost, dofs, total, skipped = [], [], [], 0, 0
             for key, entry in results.items():
                 r, ref = entry["variants"].get(name), entry["variants"].get("h0.05", {})
                 if r is None or "mu_linear" not in ref or (
@@ -220,7 +232,9 @@ def error_summary(results: dict) -> list[str]:
                     continue
                 total += 1
                 dofs.append(r["dofs"])
-                if r.get("converged"):
+                if r.get("converged") and not (_tangent(r) and _tangent(ref)):
+                    skipped += 1
+                elif r.get("converged"):
                     errors.append(r["mu_linear"] / ref["mu_linear"] - 1.0)
                     cost.append(r["relax_s"] + r["mu_linear_s"])
             if not total:
@@ -232,9 +246,9 @@ def error_summary(results: dict) -> list[str]:
                 stats = (f"{e.mean():+.2%} ± {se} | {np.abs(e).mean():.2%} | "
                          f"{np.abs(e).max():.2%} |")
             states = "all" if level is None else f"Π ≈ {'2' if level == 'low' else '6'}"
-            lines.append(f"| {name if level is None else ''} | {states} | {e.size} of {total} "
-                         f"| {np.mean(dofs):.0f} | {np.mean(cost) if cost else np.nan:.1f} | "
-                         f"{stats}")
+            lines.append(f"| {name if level is None else ''} | {states} | "
+                         f"{e.size + skipped} of {total} | {skipped} | {np.mean(dofs):.0f} | "
+                         f"{np.mean(cost) if cost else np.nan:.1f} | {stats}")
     return lines
 
 
@@ -246,6 +260,9 @@ def _reason_name(reason) -> str:
 
 
 def report(results: dict) -> Path:
+    # by seed, then level (workers finish seeds in any order)
+    results = dict(sorted(results.items(), key=lambda kv: (
+        int(kv[0].split("_")[0].removeprefix("seed")), list(LEVELS).index(kv[0].split("_")[1]))))
     lines = [f"N = 16, NΩ = 1/133, R = 6h, the h = 0.05 equilibrium carried to every mesh; "
              f"machine {platform.node()}. Error columns: relative to h = 0.05 and to the "
              "Richardson limit of h = 0.1, 0.07, 0.05 (μ: linear response).", "",
@@ -325,7 +342,7 @@ def _figure(results: dict) -> None:
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--seeds", default="1,2")
+    p.add_argument("--seeds", default="1-12", help="range a-b or comma list")
     p.add_argument("--report-only", action="store_true")
     p.add_argument("--redo-failed", action="store_true",
                    help="rerun only the variants that did not converge in the saved results")
@@ -337,8 +354,7 @@ def main(argv=None) -> int:
     saved = OUT / "fixed_packing.json"
     results = json.loads(saved.read_text()) if saved.exists() else {}
     if not a.report_only:
-        results = run([int(s) for s in a.seeds.split(",")], results, a.redo_failed,
-                      a.workers)
+        results = run(parse_seeds(a.seeds), results, a.redo_failed, a.workers)
     print(report(results))
     return 0
 

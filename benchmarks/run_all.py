@@ -5,8 +5,8 @@
 
 Sections: solvers side by side (``solvers.py``), resolution and contact parameters
 (``resolution.py``), the discretisation error at a fixed packing (``fixed_packing.py``),
-what each saving buys (``savings.py``), scaling in N and ranks
-(``scaling.py``), hard cases (``hard_cases.py``).
+the mesh's error of the ensemble μ(Π) (``resolution_ensemble.py``), what each saving buys
+(``savings.py``), scaling in N and ranks (``scaling.py``), hard cases (``hard_cases.py``).
 Each script also runs on its own and writes its part under ``benchmarks/output/<name>/``.
 """
 
@@ -26,6 +26,8 @@ PARTS = [  # (title, script, table, figures)
     ("Resolution and contact parameters", "resolution", "resolution.md", ["resolution.png"]),
     ("Discretisation error at a fixed packing", "fixed_packing", "fixed_packing.md",
      ["fixed_packing.png"]),
+    ("Ensemble μ(Π) against the mesh", "resolution_ensemble", "resolution_ensemble.md",
+     ["resolution_ensemble.png"]),
     ("What each saving buys", "savings", "savings.md", []),
     ("Scaling with N and MPI ranks", "scaling", "scaling.md", ["scaling.png"]),
     ("Hard cases", "hard_cases", "hard_cases.md", ["core_shell_free.png", "core_shell_last.png"]),

@@ -198,8 +198,8 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
              "min(0.1, R/(2 sqrt(J0))))")
     arg("--resolution", default="default", choices=("default", "medium", "fine"),
         help="surface spacing h = 0.1 / 0.07 / 0.05 with R = 6h, where --surface-spacing and "
-             "--contact-range are not given (μ of one 16-particle packing state differs from "
-             "h = 0.05 by 4.6 / 2.6 %% on average, at most 15 / 7 %%; benchmarks/RESULTS.md)")
+             "--contact-range are not given (ensemble μ at Π = 4-6: default 7 %%, medium 1.7 %% "
+             "above fine, which is itself known to a few %%; benchmarks/RESULTS.md)")
     arg("--interior-spacing", type=float, default=None,
         help="interior element size (default min(0.5, 6h))")
     arg("--degree", type=int, default=1, choices=(1, 2),
@@ -331,7 +331,7 @@ def _print_pressure_table(rows: list[dict]) -> None:
 # --------------------------------------------------------------------------- ensemble
 
 
-def _parse_seeds(text: str) -> list[int]:
+def parse_seeds(text: str) -> list[int]:
     """``1-5`` or ``1,3,7``."""
     try:
         if "-" in text:
@@ -370,7 +370,7 @@ def _run_ensemble(args: argparse.Namespace) -> int:
     from .ensemble import bin_by_pressure, launch_all, load_run, run_dir, write_binned
     from .plots import shear_modulus_figure
 
-    seeds = _parse_seeds(args.seeds)
+    seeds = parse_seeds(args.seeds)
     texts = [t for t, _ in _parse_list(args.n_omega, "--n-omega")]
     for t, v in _parse_list(args.n_omega, "--n-omega"):
         if not v > 0:

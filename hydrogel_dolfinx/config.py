@@ -34,11 +34,10 @@ DEFAULT_RANGE = DEFAULT_RANGE_RATIO * DEFAULT_SPACING  # R = 0.6 (dry units)
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
 
 
-# named resolutions: the nominal dry surface spacing h, with R = 6h. benchmarks/fixed_packing.py
-# carries 8 fine (h = 0.05) states of 16-particle packings (NΩ = 1/133, Π ≈ 2 and 6) to the
-# other meshes: μ differs from fine by 4.6 % (default) and 2.6 % (medium) on average, with no
-# bias detectable at that sample (-0.1 ± 2.5 %, +1.1 ± 1.3 %); fine itself is not shown
-# converged (README "Results")
+# named resolutions: the nominal dry surface spacing h, with R = 6h. Over 12 packings of 16
+# particles (NΩ = 1/133) each compressed on each mesh, μ averaged over Π = 4–6 is 7 % (default)
+# and 1.7 % (medium) above fine; fine itself is not converged (h = 0.035 lies 2–6 % above it).
+# The default is chosen for Π(φ) and speed (benchmarks/resolution_ensemble.py, README "Results")
 RESOLUTIONS = {"default": DEFAULT_SPACING, "medium": 0.07, "fine": 0.05}
 
 
