@@ -209,9 +209,8 @@ def _tangent(r: dict) -> bool:
     """μ of this state is a tangent modulus: both routes agree (the criterion of
     :func:`hydrogel_dolfinx.ensemble.tangent_states`); near a fold the linear response
     picks up a soft mode and is no modulus of a finite strain."""
-    mu = np.array([r.get("mu_linear", np.nan), r.get("mu_step", np.nan)], dtype=float)
-    return bool(tangent_states({"mu_linear": mu[:1], "mu_step": mu[1:],
-                                "pressure": mu[:1]})[0])
+    return bool(tangent_states({"mu_linear": np.array([r.get("mu_linear", np.nan)]),
+                                "mu_step": np.array([r.get("mu_step", np.nan)])})[0])
 
 
 def error_summary(results: dict) -> list[str]:

@@ -75,6 +75,14 @@ def window_means(path: Path) -> dict:
     return out
 
 
+def paired_ratios(table: dict, name: str, window, seeds) -> np.ndarray:
+    """Window mean of ``name`` over that of h = 0.05, minus 1, for each seed that has both."""
+    r = [table[(name, s)][window][0] / table[("h0.05", s)][window][0] - 1.0
+         for s in seeds if (name, s) in table and ("h0.05", s) in table]
+    r = np.array(r, dtype=float)
+    return r[np.isfinite(r)]
+
+
 def report(seeds) -> str:
     names = (*MESHES, "h0.05")
     table = {(n, s): window_means(run_path(n, s)) for n in names for s in seeds
@@ -87,18 +95,12 @@ def report(seeds) -> str:
              "|---|---|---|---|---|---|---|---|"]
     for name in names:
         for window in WINDOWS:
-            mus, ratios, counts = [], [], []
-            for s in seeds:
-                e, ref = table.get((name, s)), table.get(("h0.05", s))
-                if e is None or not np.isfinite(e[window][0]):
-                    continue
-                mus.append(e[window][0])
-                counts.append(e[window][1])
-                if ref is not None and np.isfinite(ref[window][0]) and name != "h0.05":
-                    ratios.append(e[window][0] / ref[window][0] - 1.0)
-            if not mus:
+            runs = [table[(name, s)][window] for s in seeds if (name, s) in table]
+            mus = np.array([m for m, _ in runs if np.isfinite(m)])
+            counts = [c for m, c in runs if np.isfinite(m)]
+            if not mus.size:
                 continue
-            mus, ratios = np.array(mus), np.array(ratios)
+            ratios = paired_ratios(table, name, window, seeds) if name != "h0.05" else mus[:0]
             spread = f"{100 * mus.std(ddof=1) / mus.mean():.1f} %" if mus.size > 1 else ""
             if ratios.size > 1:
                 err = (f"{100 * ratios.mean():+.1f} ± "
@@ -138,9 +140,7 @@ def figure(table: dict, seeds) -> Path:
     ax.axhspan(-2, 2, color="0.9", label="±2 %")
     ticks = []
     for k, (name, window) in enumerate((n, w) for n in MESHES for w in WINDOWS):
-        r = np.array([table[(name, s)][window][0] / table[("h0.05", s)][window][0] - 1
-                      for s in seeds if (name, s) in table and ("h0.05", s) in table])
-        r = 100 * r[np.isfinite(r)]
+        r = 100 * paired_ratios(table, name, window, seeds)
         ticks.append(f"h = {MESHES[name]:g}\nΠ {window[0]:g}–{window[1]:g}")
         if r.size == 0:
             continue
