@@ -74,8 +74,11 @@ def main(argv=None) -> int:
     p.add_argument("--out", type=Path, default=Path("results/sweep"))
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--report-only", action="store_true", help="summarise the runs on disk")
+    p.add_argument("--resolution", default="coarse",
+                   help="mesh preset of every run (coarse: the mesh of RESULTS_compression.md)")
     p.add_argument("extra", nargs="*", help="extra options passed to compress (after --)")
     a = p.parse_args(argv)
+    extra = ["--resolution", a.resolution, *a.extra]
     jobs = [(int(n), no, int(s)) for n in a.n.split(",") for no in a.n_omega.split(",")
             for s in a.seeds.split(",")]
     t0 = time.perf_counter()
@@ -85,7 +88,7 @@ def main(argv=None) -> int:
     else:
         with ThreadPoolExecutor(a.workers) as pool:
             results = list(pool.map(
-                lambda j: summarise(launch(a.out, *j, a.target_pressure, a.extra), *j), jobs))
+                lambda j: summarise(launch(a.out, *j, a.target_pressure, extra), *j), jobs))
     write_summary(a.out, results, time.perf_counter() - t0)
     return 0 if all(r["status"] == "completed" for r in results) else 1
 

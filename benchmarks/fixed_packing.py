@@ -41,7 +41,7 @@ from pathlib import Path
 
 import numpy as np
 from mpi4py import MPI
-from scipy.interpolate import LinearNDInterpolator, NearestNDInterpolator
+from scipy.spatial import Delaunay
 
 from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
 from hydrogel_dolfinx.cli import parse_seeds
@@ -78,20 +78,41 @@ def config(seed: int, h: float, degree: int, interior) -> PackingConfig:
 
 
 def carry(source: PackingModel, target: PackingModel) -> np.ndarray:
-    """Displacement of ``target`` that puts its nodes where ``source``'s material is."""
-    Xs, xs = source.X, source.positions()
+    """Displacement of ``target`` that puts its nodes where ``source``'s material is:
+    piecewise-linear interpolation over each particle's dry nodes. A node outside the
+    source's (convex) dry polygon, between the chords of another polygon, takes the value at
+    its projection on the nearest polygon edge (linear along the edge: a nearest-node value
+    would flatten the stretched surface layer)."""
+    Xs, us = source.X, source.positions() - source.X
     Xt = target.X
     u = np.empty_like(Xt)
     for k in range(source.packing.n_particles):
         s, t = source.particle_of_dof == k, target.particle_of_dof == k
         shift = source.packing.centers[k] - target.packing.centers[k]
-        points = Xt[t] + shift
-        linear = LinearNDInterpolator(Xs[s], xs[s])(points)
-        outside = np.isnan(linear[:, 0])
-        if np.any(outside):
-            linear[outside] = NearestNDInterpolator(Xs[s], xs[s])(points[outside])
-        u[t] = linear - Xt[t]
+        u[t] = _interpolate_extend(Xs[s], us[s], Xt[t] + shift) + shift
     return u.ravel()
+
+
+def _interpolate_extend(X: np.ndarray, values: np.ndarray, points: np.ndarray) -> np.ndarray:
+    tri = Delaunay(X)
+    simplex = tri.find_simplex(points)
+    inside = simplex >= 0
+    out = np.empty((len(points), values.shape[1]))
+    T = tri.transform[simplex[inside]]
+    b = np.einsum("pij,pj->pi", T[:, :2, :], points[inside] - T[:, 2, :])
+    bary = np.column_stack([b, 1.0 - b.sum(axis=1)])
+    out[inside] = np.einsum("pi,pij->pj", bary, values[tri.simplices[simplex[inside]]])
+    if not inside.all():  # projection on the nearest hull edge (the hull is the polygon)
+        a, e = X[tri.convex_hull[:, 0]], X[tri.convex_hull[:, 1]]
+        p = points[~inside][:, None, :]
+        t = np.clip(np.einsum("pej,ej->pe", p - a, e - a) / np.sum((e - a) ** 2, axis=1),
+                    0.0, 1.0)
+        gap = np.linalg.norm(a + t[..., None] * (e - a) - p, axis=2)
+        edge = np.argmin(gap, axis=1)
+        w = t[np.arange(len(edge)), edge][:, None]
+        out[~inside] = ((1 - w) * values[tri.convex_hull[edge, 0]]
+                        + w * values[tri.convex_hull[edge, 1]])
+    return out
 
 
 def match_pressure(model: PackingModel, target: float, tol: float = PRESSURE_TOL):
@@ -121,9 +142,24 @@ def match_pressure(model: PackingModel, target: float, tol: float = PRESSURE_TOL
 
 def measure_variant(source: PackingModel, seed: int, name: str) -> dict:
     h, degree, interior = VARIANTS[name]
-    model = PackingModel(config(seed, h, degree, interior), MPI.COMM_SELF)
+    return measure_carried(source, config(seed, h, degree, interior),
+                           RELAX_BUDGET if degree == 1 else P2_BUDGET)
+
+
+def measure_carried(source: PackingModel, cfg: PackingConfig, budget: int,
+                    stretch: float = 0.0, keep: list | None = None) -> dict:
+    """``source``'s state carried to the mesh of ``cfg``, brought to the source's Π and
+    measured (μ by both routes, the cost of each part, network and stability checks).
+    ``stretch``: ln L of an affine expansion applied first, so that every mesh, the
+    source's own included, starts the same distance from equilibrium (the relax time is
+    then a like-for-like cost). ``keep``: the model is appended to it (to carry on from)."""
+    model = PackingModel(cfg, MPI.COMM_SELF)
+    if keep is not None:
+        keep.append(model)
     model.set_state(carry(source, model), source.box)
-    model.solver.max_it = RELAX_BUDGET if degree == 1 else P2_BUDGET
+    if stretch:
+        model.deform_affine([np.exp(stretch)] * 2)
+    model.solver.max_it = budget
     t0 = time.perf_counter()
     converged, iterations, rescales, reason = match_pressure(
         model, source.measure()["pressure"])
@@ -138,15 +174,18 @@ def measure_variant(source: PackingModel, seed: int, name: str) -> dict:
     t0 = time.perf_counter()
     mu_linear = shear_modulus_linear(PackingStrain(model)).mu
     out["mu_linear_s"] = time.perf_counter() - t0
-    mu_step = shear_modulus_step(PackingStrain(model), 1e-4).mu
+    try:  # the ε-step can set off a rearrangement that finds no sheared equilibrium
+        mu_step = shear_modulus_step(PackingStrain(model), 1e-4).mu
+    except RuntimeError as err:
+        mu_step, out["mu_step_error"] = float("nan"), str(err)
     out.update(mu_linear=mu_linear, mu_step=mu_step, pressure=m["pressure"], phi=m["phi"],
                skin_fraction=m["skin_fraction"], n_contacts=m["n_contacts"])
     return out
 
 
-def richardson(values: list[float]) -> tuple[float, float]:
-    """(limit, order) from three levels with h ratios 0.1 : 0.07 : 0.05."""
-    h = np.array([VARIANTS[n][0] for n in SPACING_SERIES])
+def richardson(values: list[float], h=None) -> tuple[float, float]:
+    """(limit, order) from three levels of about equal ratio (default: h = 0.1, 0.07, 0.05)."""
+    h = np.array([VARIANTS[n][0] for n in SPACING_SERIES] if h is None else h)
     f = np.asarray(values)
     d1, d2 = f[0] - f[1], f[1] - f[2]
     if d1 * d2 <= 0 or abs(d2) < 1e-14:
@@ -157,11 +196,9 @@ def richardson(values: list[float]) -> tuple[float, float]:
     return float(f[2] - d2 / ((h[1] / h[2]) ** p - 1.0)), float(p)
 
 
-def seed_results(seed: int, done: dict, redo_failed: bool = False) -> dict:
-    """The entries ``seed<seed>_<level>`` of the results: ``done``'s, plus every variant
-    missing there (and, with ``redo_failed``, every one that did not converge)."""
-    path = source_run(seed)
-    out = {}
+def source_states(path: Path, seed: int, done: dict, out: dict):
+    """Each level's source equilibrium of the run ``path``, with its entry in ``out``
+    (holding the variants already in ``done``): yields (key, entry, source)."""
     for level, phi in LEVELS.items():
         state = None if phi is None else path / "snapshots" / f"phi_{phi:.3f}.npz"
         source = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
@@ -170,20 +207,39 @@ def seed_results(seed: int, done: dict, redo_failed: bool = False) -> dict:
         key = f"seed{seed}_{level}"
         entry = out[key] = {"variants": dict(done.get(key, {}).get("variants", {}))}
         entry["pressure"] = source.measure()["pressure"]
-        for name in VARIANTS:
-            old = entry["variants"].get(name)
-            if old is not None and (old.get("converged") or not redo_failed):
-                continue
-            print(f"{key}: {name} ...", flush=True)
+        yield key, entry, source
+
+
+def pending(key: str, entry: dict, names, redo_failed: bool):
+    """The variants of ``names`` still to run: (name, the failed earlier result or None)."""
+    for name in names:
+        old = entry["variants"].get(name)
+        if old is not None and (old.get("converged") or not redo_failed):
+            continue
+        print(f"{key}: {name} ...", flush=True)
+        yield name, old
+
+
+def seed_results(seed: int, done: dict, redo_failed: bool = False) -> dict:
+    """The entries ``seed<seed>_<level>`` of the results: ``done``'s, plus every variant
+    missing there (and, with ``redo_failed``, every one that did not converge)."""
+    out = {}
+    for key, entry, source in source_states(source_run(seed), seed, done, out):
+        for name, _ in pending(key, entry, VARIANTS, redo_failed):
             entry["variants"][name] = measure_variant(source, seed, name)
     return out
 
 
 def run(seeds, results: dict, redo_failed: bool = False, workers: int = 1) -> dict:
-    """:func:`seed_results` for every seed, ``workers`` seeds at a time (each source is its
-    own compression process, each seed's variants one more process); the table is saved
-    after each seed, so a stopped run resumes."""
-    saved = OUT / "fixed_packing.json"
+    return run_seeds(seeds, results, OUT / "fixed_packing.json", source_run, seed_results,
+                     redo_failed, workers)
+
+
+def run_seeds(seeds, results: dict, saved: Path, source_run, seed_results,
+              redo_failed: bool = False, workers: int = 1) -> dict:
+    """``seed_results`` for every seed, ``workers`` seeds at a time (each ``source_run`` is
+    its own compression process, each seed's variants one more process); the table is saved
+    to ``saved`` after each seed, so a stopped run resumes."""
 
     def save(entries):
         results.update(entries)
@@ -199,9 +255,12 @@ def run(seeds, results: dict, redo_failed: bool = False, workers: int = 1) -> di
     with ThreadPoolExecutor(workers) as pool:  # the sources first: the bulk of the work
         list(pool.map(source_run, seeds))
     with ProcessPoolExecutor(workers, mp_context=get_context("spawn")) as pool:
-        jobs = [pool.submit(seed_results, seed, results, redo_failed) for seed in seeds]
+        jobs = {pool.submit(seed_results, seed, results, redo_failed): seed for seed in seeds}
         for job in as_completed(jobs):
-            save(job.result())
+            try:  # one failing seed must not lose the others' results
+                save(job.result())
+            except Exception as err:  # noqa: BLE001 - reported, and the run goes on
+                print(f"seed {jobs[job]} failed: {type(err).__name__}: {err}", flush=True)
     return results
 
 
@@ -213,19 +272,19 @@ def _tangent(r: dict) -> bool:
                                 "mu_step": np.array([r.get("mu_step", np.nan)])})[0])
 
 
-def error_summary(results: dict) -> list[str]:
-    """Each variant's μ error against h = 0.05 over the states carried (all, then per Π
+def error_summary(results: dict, names=tuple(VARIANTS), reference: str = "h0.05") -> list[str]:
+    """Each variant's μ error against ``reference`` over the states carried (all, then per Π
     level): the figure a resolution must be judged by, since one state's error moves with
     its soft modes. Only states where μ is a tangent modulus on both meshes count; the
     others are counted apart."""
     lines = ["| variant | states | converged | not tangent | dofs | cost (s): relax + μ, "
              "mean | μ err, mean ± s.e. | mean abs. μ err | largest abs. μ err |",
              "|---" * 9 + "|"]
-    for name in VARIANTS:
+    for name in names:
         for level in (None, *LEVELS):
             errors, cost, dofs, total, skipped = [], [], [], 0, 0
             for key, entry in results.items():
-                r, ref = entry["variants"].get(name), entry["variants"].get("h0.05", {})
+                r, ref = entry["variants"].get(name), entry["variants"].get(reference, {})
                 if r is None or "mu_linear" not in ref or (
                         level is not None and not key.endswith(level)):
                     continue
@@ -235,7 +294,8 @@ def error_summary(results: dict) -> list[str]:
                     skipped += 1
                 elif r.get("converged"):
                     errors.append(r["mu_linear"] / ref["mu_linear"] - 1.0)
-                    cost.append(r["relax_s"] + r["mu_linear_s"])
+                    if "carried_from" not in r:  # a shorter start: not a like-for-like cost
+                        cost.append(r["relax_s"] + r["mu_linear_s"])
             if not total:
                 continue
             e = np.asarray(errors)
@@ -258,44 +318,58 @@ def _reason_name(reason) -> str:
     return names.get(reason, f"reason {reason}")
 
 
-def report(results: dict) -> Path:
-    # by seed, then level (workers finish seeds in any order)
-    results = dict(sorted(results.items(), key=lambda kv: (
+def by_seed(results: dict) -> dict:
+    """The entries by seed, then level (workers finish seeds in any order)."""
+    return dict(sorted(results.items(), key=lambda kv: (
         int(kv[0].split("_")[0].removeprefix("seed")), list(LEVELS).index(kv[0].split("_")[1]))))
+
+
+def state_lines(key: str, entry: dict, reference: str = "h0.05", series=SPACING_SERIES,
+                h=None) -> list[str]:
+    """The table of one state: every variant, with its μ error against ``reference`` and
+    against the Richardson limit of ``series`` (spacings ``h``)."""
+    v = entry["variants"]
+    limit, order = richardson([v[n].get("mu_linear", np.nan) for n in series], h)
+    ref = v[reference].get("mu_linear", np.nan)
+    lines = [f"### {key.replace('_', ', ')}: Π = {entry['pressure']:.2f} NkT "
+             f"(μ limit {limit:.4f}, observed order {order:.2f})", "",
+             "| variant | dofs | its (rescales) | relax (s) | μ (s) | same network | "
+             f"neg. eig. | Π | φ | skin | μ linear | μ step | μ err vs {reference} | "
+             "μ err vs limit |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for name, r in v.items():
+        if not r.get("converged"):
+            lines.append(f"| {name} | {r['dofs']} | {r['iterations']} | "
+                         f"{r['relax_s']:.1f} | not converged: "
+                         f"{_reason_name(r.get('reason'))} | | | | | | | | | |")
+            continue
+        mu = r["mu_linear"]
+        lines.append(
+            f"| {name} | {r['dofs']} | {r['iterations']} ({r['rescales']}) | "
+            f"{r['relax_s']:.1f} | "
+            f"{r['mu_linear_s']:.2f} | {'yes' if r['same_network'] else 'NO'} | "
+            f"{r['negative_eigenvalues']} | {r['pressure']:.4f} | {r['phi']:.4f} | "
+            f"{r['skin_fraction']:.4f} | {mu:.4f} | {r['mu_step']:.4f} | "
+            f"{abs(mu / ref - 1):.2%} | {abs(mu / limit - 1):.2%} |")
+    return [*lines, ""]
+
+
+def report(results: dict) -> Path:
+    results = by_seed(results)
     lines = [f"N = 16, NΩ = 1/133, R = 6h, the h = 0.05 equilibrium carried to every mesh; "
              f"machine {platform.node()}. Error columns: relative to h = 0.05 and to the "
              "Richardson limit of h = 0.1, 0.07, 0.05 (μ: linear response).", "",
              "### Every state: μ against h = 0.05", "", *error_summary(results), ""]
     for key, entry in results.items():
-        v = entry["variants"]
-        series = [v[n].get("mu_linear", np.nan) for n in SPACING_SERIES]
-        limit, order = richardson(series)
-        ref = v["h0.05"].get("mu_linear", np.nan)
-        lines += [f"### {key.replace('_', ', ')}: Π = {entry['pressure']:.2f} NkT "
-                  f"(μ limit {limit:.4f}, observed order {order:.2f})", "",
-                  "| variant | dofs | its (rescales) | relax (s) | μ (s) | same network | "
-                  "neg. eig. | Π | φ | skin | μ linear | μ step | μ err vs h0.05 | "
-                  "μ err vs limit |",
-                  "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
-        for name, r in v.items():
-            if not r.get("converged"):
-                lines.append(f"| {name} | {r['dofs']} | {r['iterations']} | "
-                             f"{r['relax_s']:.1f} | not converged: "
-                             f"{_reason_name(r.get('reason'))} | | | | | | | | | |")
-                continue
-            mu = r["mu_linear"]
-            lines.append(
-                f"| {name} | {r['dofs']} | {r['iterations']} ({r['rescales']}) | "
-                f"{r['relax_s']:.1f} | "
-                f"{r['mu_linear_s']:.2f} | {'yes' if r['same_network'] else 'NO'} | "
-                f"{r['negative_eigenvalues']} | {r['pressure']:.4f} | {r['phi']:.4f} | "
-                f"{r['skin_fraction']:.4f} | {mu:.4f} | {r['mu_step']:.4f} | "
-                f"{abs(mu / ref - 1):.2%} | {abs(mu / limit - 1):.2%} |")
-        lines.append("")
-    OUT.mkdir(parents=True, exist_ok=True)
-    path = OUT / "fixed_packing.md"
+        lines += state_lines(key, entry)
+    return write_report(OUT / "fixed_packing.md", lines, _figure, results)
+
+
+def write_report(path: Path, lines: list[str], figure, results: dict) -> Path:
+    """The table ``path`` and its figure (``figure(results)``, saved beside it)."""
+    path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines))
-    _figure(results)
+    figure(results)
     return path
 
 
@@ -339,13 +413,18 @@ def _figure(results: dict) -> None:
     plt.close(fig)
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def arguments(doc: str, redo_help: str) -> argparse.ArgumentParser:
+    """The options every fixed-state study takes."""
+    p = argparse.ArgumentParser(description=doc.split("\n")[0])
     p.add_argument("--seeds", default="1-12", help="range a-b or comma list")
     p.add_argument("--report-only", action="store_true")
-    p.add_argument("--redo-failed", action="store_true",
-                   help="rerun only the variants that did not converge in the saved results")
+    p.add_argument("--redo-failed", action="store_true", help=redo_help)
     p.add_argument("--workers", type=int, default=1, help="seeds at a time (processes)")
+    return p
+
+
+def main(argv=None) -> int:
+    p = arguments(__doc__, "rerun only the variants that did not converge in the saved results")
     a = p.parse_args(argv)
     if MPI.COMM_WORLD.size != 1:
         raise SystemExit("benchmarks/fixed_packing.py runs serially")

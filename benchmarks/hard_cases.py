@@ -1,6 +1,6 @@
 """Hard cases of the packing engine, each a pass/fail row with its figures.
 
-Small packings (N = 9, default resolution unless stated) so that the whole table runs in
+Small packings (N = 9, coarse resolution h = 0.1 unless stated) so that the whole table runs in
 minutes; every run is a ``hydrogel-dolfinx compress`` process (resumable, skipped when done):
 
 * high pressure: Π = 10, 20, 30 NkT for NΩ = 1/20, 1/133, 1/754 — one run per NΩ to
@@ -65,7 +65,7 @@ RANGE = 0.6
 def run_all() -> None:
     for name, (n_omega, target, extra, _) in CASES.items():
         launch(OUT / "runs", N_SIDE, n_omega, 1, target,
-               extra=[*extra, "--snapshots", ""], name=name)
+               extra=["--resolution", "coarse", *extra, "--snapshots", ""], name=name)
     for h, (name, ratio) in REFINEMENT.items():
         if name not in CASES:
             launch(OUT / "runs", N_SIDE, "1/20", 1, 30.0, name=name, extra=[

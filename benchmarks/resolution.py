@@ -65,7 +65,8 @@ def run_all(seeds, workers: int) -> None:
     jobs = [(name, seed) for seed in seeds for name in VARIANTS]
     with ThreadPoolExecutor(workers) as pool:
         list(pool.map(lambda j: launch(OUT / "runs", 4, N_OMEGA, j[1], TARGET,
-                                       extra=[*VARIANTS[j[0]], "--snapshots", ""],
+                                       extra=["--resolution", "coarse", *VARIANTS[j[0]],
+                                              "--snapshots", ""],
                                        name=f"{j[0]}_seed{j[1]}"), jobs))
 
 

@@ -5,8 +5,10 @@
 
 Sections: solvers side by side (``solvers.py``), resolution and contact parameters
 (``resolution.py``), the discretisation error at a fixed packing (``fixed_packing.py``),
-the mesh's error of the ensemble μ(Π) (``resolution_ensemble.py``), what each saving buys
-(``savings.py``), scaling in N and ranks (``scaling.py``), hard cases (``hard_cases.py``).
+the mesh's error of the ensemble μ(Π) (``resolution_ensemble.py``), the discretisation error
+at a fixed contact law, which sets the resolution presets (``fixed_range.py``), what each
+saving buys (``savings.py``), scaling in N and ranks (``scaling.py``), hard cases
+(``hard_cases.py``).
 Each script also runs on its own and writes its part under ``benchmarks/output/<name>/``.
 """
 
@@ -28,6 +30,8 @@ PARTS = [  # (title, script, table, figures)
      ["fixed_packing.png"]),
     ("Ensemble μ(Π) against the mesh", "resolution_ensemble", "resolution_ensemble.md",
      ["resolution_ensemble.png"]),
+    ("Discretisation error at a fixed contact law (sets the presets)", "fixed_range",
+     "fixed_range.md", ["fixed_range.png"]),
     ("What each saving buys", "savings", "savings.md", []),
     ("Scaling with N and MPI ranks", "scaling", "scaling.md", ["scaling.png"]),
     ("Hard cases", "hard_cases", "hard_cases.md", ["core_shell_free.png", "core_shell_last.png"]),

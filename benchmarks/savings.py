@@ -1,8 +1,8 @@
 """What each modelling saving buys, in time and in error, on one equilibrium state.
 
-N = 16, NΩ = 1/133, seed 1, compressed to Π ≈ 4 NkT at the default resolution (its own state
-folder, resumable). Each row sets the package's choice against the full alternative on that
-same state:
+N = 16, NΩ = 1/133, seed 1, compressed to Π ≈ 4 NkT on the coarse mesh (h = 0.1, R = 6h; its
+own state folder, resumable). Each row sets the package's choice against the full
+alternative on that same state:
 
 * **contact over surface nodes** vs over every node: one contact evaluation (positions, pair
   list, energy, gradient, Hessian) with each node set, the candidate pairs, and the contact
@@ -43,7 +43,7 @@ from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.protocols import CompressionControl, compress
 
 OUT = Path("benchmarks/output/savings")
-CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133)
+CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
 PRESSURE = 4.0
 REPEATS = 5
 P2_BUDGET = 100  # Newton iterations to relax the P1 state in P2 (P1 → P2 is a small change)
@@ -173,7 +173,7 @@ def graded_vs_uniform() -> dict | None:
 def report(results: dict) -> Path:
     c, n, s, p, g = (results[k] for k in ("contact", "neighbours", "shear", "p2", "uniform"))
     lines = [
-        f"N = 16, NΩ = 1/133, seed 1, Π ≈ {PRESSURE:g} NkT, default resolution; machine "
+        f"N = 16, NΩ = 1/133, seed 1, Π ≈ {PRESSURE:g} NkT, h = 0.1 (coarse); machine "
         f"{platform.node()}. Times are the best of {REPEATS} (one evaluation) or one run "
         "(solves).", "",
         "| saving | the package | the alternative | ratio (time) | error of the saving |",

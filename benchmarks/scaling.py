@@ -1,6 +1,6 @@
 """Cost against the number of particles and of MPI ranks.
 
-For N = n² particles (NΩ = 1/133, default resolution, seed 1) one compression from jamming to
+For N = n² particles (NΩ = 1/133, coarse resolution h = 0.1, seed 1) one compression from jamming to
 Π = 0.5 NkT, with μ (strain step and linear response) at every state, run as its own process
 (``mpiexec -n P`` for P ranks). From its table: seconds per equilibrium (per compression
 step: the relaxation after the affine step, including its inertia check), seconds per SNES
@@ -50,7 +50,8 @@ def run_one(n: int, ranks: int, budget: float | None = None) -> Path:
     venv_bin = Path(sys.executable).parent
     cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", str(n),
            "--seed", "1", "--n-omega", N_OMEGA, "--target-pressure", str(TARGET),
-           "--out", str(path), "--quiet", "--no-progress", "--snapshots", ""]
+           "--out", str(path), "--quiet", "--no-progress", "--snapshots", "",
+           "--resolution", "coarse"]
     if ranks > 1:
         cmd = [str(venv_bin / "mpiexec"), "-n", str(ranks), *cmd]
     if info.exists():
@@ -162,7 +163,7 @@ def report(sizes, ranks) -> Path:
     rows = {k: r for k, r in first.items() if r["states"] > 0}  # past the first state
     head = ("| N | ranks | dofs | states | Π reached | s/equilibrium | SNES its/equilibrium | "
             "s/iteration | s/μ (both routes) |")
-    lines = [f"NΩ = {N_OMEGA}, seed 1, default resolution, jamming → Π = {TARGET:g} NkT "
+    lines = [f"NΩ = {N_OMEGA}, seed 1, coarse resolution (h = 0.1), jamming → Π = {TARGET:g} NkT "
              "(large N: as far as the time budget went, resumable); machine "
              f"{platform.node()} ({platform.machine()}, 2 cores). Medians over the compression "
              "states; s/iteration = total step time / total SNES iterations.", "",

@@ -40,7 +40,7 @@ from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.protocols import CompressionControl, compress
 
-CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133)
+CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
 PRESSURE = 4.0
 DELTA = 0.01
 EPS = 1e-4

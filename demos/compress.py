@@ -30,7 +30,9 @@ N_SIDE = 4  # particles per side
 SEED = 1
 N_OMEGA = 1 / 133
 TARGET_PRESSURE = 1.0 if os.environ.get("CI") else 4.0
-SURFACE_SPACING = 0.1  # dry surface node spacing h; contact range R = 6 h
+# the coarse mesh (R = 0.6 = 6h) keeps the demo short: φ at equal Π agrees with the default
+# mesh (h = 0.07) to 0.003 %, but μ does not (8 % high), so drop it for moduli
+SURFACE_SPACING = 0.1
 OUT = os.environ.get("HYDROGEL_DEMO_OUT", "results/demo_compress")
 # -
 

@@ -168,7 +168,7 @@ def _run_monolith(args: argparse.Namespace) -> int:
 
 
 def _add_compress(subparsers: argparse._SubParsersAction) -> None:
-    from .config import PackingConfig
+    from .config import RESOLUTIONS, PackingConfig
 
     d = PackingConfig.__dataclass_fields__
     parser = subparsers.add_parser(
@@ -194,12 +194,12 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--target-pressure", default=None, help="stop at Π ≥ this (NkT); default 4")
     arg("--target-phi", default=None, help="stop at φ ≥ this instead")
     arg("--surface-spacing", type=float, default=d["surface_spacing"].default,
-        help="dry surface node spacing h (default 0.1, finer if the swelling needs it: "
-             "min(0.1, R/(2 sqrt(J0))))")
-    arg("--resolution", default="default", choices=("default", "medium", "fine"),
-        help="surface spacing h = 0.1 / 0.07 / 0.05 with R = 6h, where --surface-spacing and "
-             "--contact-range are not given (ensemble μ at Π = 4-6: default 7 %%, medium 1.7 %% "
-             "above fine, which is itself known to a few %%; benchmarks/RESULTS.md)")
+        help="dry surface node spacing h (default: from --resolution)")
+    arg("--resolution", default="default", choices=tuple(RESOLUTIONS),
+        help="surface spacing h = 0.1 / 0.07 / 0.05 (coarse / default / fine; finer where "
+             "the swelling needs it: min(h, R/(2 sqrt(J0)))) at R = 0.6, where "
+             "--surface-spacing and --contact-range are not given. μ against h = 0.035: "
+             "coarse +8 %%, default +0.9 %%, fine +0.5 %% (benchmarks/RESULTS.md)")
     arg("--interior-spacing", type=float, default=None,
         help="interior element size (default min(0.5, 6h))")
     arg("--degree", type=int, default=1, choices=(1, 2),
@@ -343,6 +343,8 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def _add_ensemble(subparsers: argparse._SubParsersAction) -> None:
+    from .config import RESOLUTIONS
+
     parser = subparsers.add_parser(
         "ensemble",
         help="compression runs over seeds and NΩ; μ(Π) binned, the paper's main figure",
@@ -358,6 +360,8 @@ def _add_ensemble(subparsers: argparse._SubParsersAction) -> None:
     parser.add_argument("--target-pressure", type=float, default=10.0)
     parser.add_argument("--bin-width", type=float, default=1.0, help="Π bin width (NkT)")
     parser.add_argument("--workers", type=int, default=2, help="runs at a time")
+    parser.add_argument("--resolution", default="default", choices=tuple(RESOLUTIONS),
+                        help="mesh of every run (as for compress)")
     parser.add_argument("--out", type=Path, default=Path("results/ensemble"))
     parser.add_argument("--report-only", action="store_true",
                         help="only bin and plot the runs already in --out")
@@ -382,7 +386,8 @@ def _run_ensemble(args: argparse.Namespace) -> int:
     # seed-major: an interrupted ensemble still covers every NΩ
     jobs = [(args.n, t, s) for s in seeds for t in texts]
     if not args.report_only:
-        launch_all(args.out, jobs, args.target_pressure, workers=args.workers)
+        launch_all(args.out, jobs, args.target_pressure, workers=args.workers,
+                   extra=["--resolution", args.resolution])
     runs = [load_run(run_dir(args.out, *j)) for j in jobs
             if (run_dir(args.out, *j) / "compression.csv").exists()]
     if not runs:

@@ -11,9 +11,12 @@ Node-pair repulsion is a continuous wall only if ``R`` spans several *swollen* n
 ``√J0 · h``. At ``R ≈ 1.3 √J0 h`` (the MODEL's ``R = 6 h`` for NΩ = 1/754, J0 = 20.3) a
 compressed surface opens between two of its nodes and a corner of the neighbour pokes through
 (the energy barrier is one stretched edge, far below ``Π`` × its area), so ``R ≥ 2 √J0 h`` is
-required. By default ``R = 0.6`` (six spacings of ``h = 0.1``) and ``h`` is refined where the
-swelling demands it: ``h = min(0.1, R / (2 √J0))``, i.e. ``h = 0.1, 0.1, 0.0667`` for
-NΩ = 1/20, 1/133, 1/754 with the same ``R`` for all three.
+required. The contact law is part of the model, not of the mesh: ``R = 0.6`` for every NΩ
+and every resolution, and a resolution only sets the node spacing, ``h = min(h₀, R / (2 √J0))``
+(finer where the swelling demands it, e.g. ``h = 0.0667`` for NΩ = 1/754 at every preset
+coarser than that). At fixed R the discretisation error of μ has a limit to converge to; with
+``R = 6h`` every mesh had its own skin and μ moved with it
+(``benchmarks/fixed_range.py``, ``benchmarks/resolution_ensemble.py``).
 """
 
 from __future__ import annotations
@@ -28,24 +31,24 @@ from .monolith import free_swelling_ratio, validate_material
 
 __all__ = ["RESOLUTIONS", "PackingConfig", "default_resolution"]
 
-DEFAULT_SPACING = 0.1
-DEFAULT_RANGE_RATIO = 6.0  # R / h where h = DEFAULT_SPACING is fine enough
-DEFAULT_RANGE = DEFAULT_RANGE_RATIO * DEFAULT_SPACING  # R = 0.6 (dry units)
+DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
+MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
 
-
-# named resolutions: the nominal dry surface spacing h, with R = 6h. Over 12 packings of 16
-# particles (NΩ = 1/133) each compressed on each mesh, μ averaged over Π = 4–6 is 7 % (default)
-# and 1.7 % (medium) above fine; fine itself is not converged (h = 0.035 lies 2–6 % above it).
-# The default is chosen for Π(φ) and speed (benchmarks/resolution_ensemble.py, README "Results")
-RESOLUTIONS = {"default": DEFAULT_SPACING, "medium": 0.07, "fine": 0.05}
+# named resolutions: the nominal dry surface spacing h₀ (R = 0.6 for all). μ at 24 fixed
+# states of 16 particles (NΩ = 1/133) against h = 0.035, mean bias: coarse +8 %, default
+# +0.9 %, fine +0.5 % (benchmarks/fixed_range.py, README "Resolution"). The default is the
+# cheapest within 2 %; φ at equal Π is the same on all three to 0.003 %.
+RESOLUTIONS = {"coarse": 0.1, "default": 0.07, "fine": 0.05}
+DEFAULT_SPACING = RESOLUTIONS["default"]
 
 
 def default_resolution(n_omega, chi=0.0, surface_spacing=None, contact_range=None,
                        resolution: str = "default"):
-    """(h, R/h) with the unset ones filled in. With neither given, ``R = 6 h₀`` for the
-    nominal spacing ``h₀`` of ``resolution`` and ``h = min(h₀, R / (2√J0))``; with one given,
-    the other keeps ``R ≥ 2 √J0 h`` (and ``R/h ≥ 6``)."""
+    """(h, R/h) with the unset ones filled in. With neither given, ``R = 0.6`` and
+    ``h = min(h₀, R / (2√J0))`` for the nominal spacing ``h₀`` of ``resolution``; with h
+    given, ``R = 0.6`` where that spans at least 6 dry and 2 swollen spacings, else the
+    smallest R that does; with R/h given, ``h = h₀``."""
     if resolution not in RESOLUTIONS:
         raise ValueError(f"resolution must be one of {sorted(RESOLUTIONS)}, got {resolution!r}")
     if surface_spacing is not None and contact_range is not None:
@@ -55,12 +58,19 @@ def default_resolution(n_omega, chi=0.0, surface_spacing=None, contact_range=Non
     need = MIN_SWOLLEN_SPACINGS * stretch  # smallest R/h
     h0 = RESOLUTIONS[resolution]
     if surface_spacing is None and contact_range is None:
-        if DEFAULT_RANGE_RATIO >= need:
-            return h0, DEFAULT_RANGE_RATIO
-        return DEFAULT_RANGE_RATIO * h0 / need, need
+        ratio = _range_ratio(h0)
+        if ratio >= need:
+            return h0, ratio
+        return ratio * h0 / need, need
     if contact_range is None:
-        return surface_spacing, max(DEFAULT_RANGE_RATIO, need)
+        return surface_spacing, max(_range_ratio(surface_spacing), MIN_RANGE_RATIO, need)
     return h0, contact_range
+
+
+def _range_ratio(h: float) -> float:
+    # R/h with R = 0.6, rounded so that whole ratios stay whole (0.6/0.1 is 5.999999999999999
+    # in floating point): the stored parameters of a run must compare equal when it resumes
+    return round(DEFAULT_RANGE / h, 12)
 
 
 @dataclass(frozen=True)

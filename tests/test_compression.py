@@ -139,17 +139,20 @@ def test_parallel_compression_equals_serial(tmp_path_factory):
         assert a["n_contacts"] == b["n_contacts"]
 
 
-@pytest.mark.parametrize("n_omega, h", [(1 / 20, 0.1), (1 / 133, 0.1), (1 / 754, None)])
+@pytest.mark.parametrize("n_omega, h", [(1 / 20, 0.07), (1 / 133, 0.07), (1 / 754, None)])
 def test_default_resolution_keeps_two_swollen_spacings_in_the_range(n_omega, h):
     config = PackingConfig(n_omega=n_omega)
     stretch = np.sqrt(config.j0)
     assert config.contact_law.R == pytest.approx(0.6, rel=1e-12)
     if h is not None:
-        assert config.surface_spacing == h and config.contact_range == 6.0
+        assert config.surface_spacing == h
     assert config.contact_law.R >= 2.0 * stretch * config.surface_spacing * (1 - 1e-12)
-    # given h only, R/h follows; the stored values are the resolved ones (run.json)
-    again = PackingConfig(n_omega=n_omega, surface_spacing=0.05)
-    assert again.as_dict()["contact_range"] >= 2.0 * stretch * (1 - 1e-12)
+    # given h only, R = 0.6 stays where it spans 6 dry and 2 swollen spacings, else R/h
+    # grows to the smallest ratio that does; the stored values are the resolved ones
+    for spacing in (0.05, 0.1):
+        again = PackingConfig(n_omega=n_omega, surface_spacing=spacing).as_dict()
+        assert again["contact_range"] == pytest.approx(
+            max(0.6 / spacing, 6.0, 2.0 * stretch), rel=1e-12)
 
 
 def test_bad_input_is_rejected_before_any_work(tmp_path):
@@ -178,16 +181,18 @@ def test_bad_input_is_rejected_before_any_work(tmp_path):
         PackingModel(SMALL, MPI.COMM_SELF, packing=overlapping)
 
 
-@pytest.mark.parametrize("name, h0", [("default", 0.1), ("medium", 0.07), ("fine", 0.05)])
-def test_resolution_presets_keep_R_6h_and_two_swollen_spacings(name, h0):
+@pytest.mark.parametrize("name, h0", [("coarse", 0.1), ("default", 0.07), ("fine", 0.05)])
+def test_resolution_presets_keep_R_and_two_swollen_spacings(name, h0):
     from hydrogel_dolfinx.config import default_resolution
 
     for n_omega in (1 / 20, 1 / 133, 1 / 754):
         h, c = default_resolution(n_omega, resolution=name)
         config = PackingConfig(n_omega=n_omega, surface_spacing=h, contact_range=c)
-        assert config.contact_law.R == pytest.approx(6 * h0, rel=1e-12)  # R = 6 h0 for all
+        assert config.contact_law.R == pytest.approx(0.6, rel=1e-12)  # one contact law
         assert h <= h0
         assert config.contact_law.R >= 2 * np.sqrt(config.j0) * h * (1 - 1e-12)
+    # exactly the former default's values, so that its saved runs resume under "coarse"
+    assert default_resolution(1 / 133, resolution="coarse") == (0.1, 6.0)
     with pytest.raises(ValueError, match="resolution"):
         default_resolution(1 / 20, resolution="ultra")
 

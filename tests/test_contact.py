@@ -243,10 +243,10 @@ def test_wall_energy_per_length_does_not_depend_on_the_element_degree(gap_over_R
         config = PackingConfig(n=2, degree=degree)
         law = config.contact_law
         s = config.surface_spacing / degree
-        L = 40 * law.rc  # periodic row length, many cut-offs
-        m = int(round(L / s))
-        row = np.column_stack([np.arange(m) * (L / m), np.zeros(m)])
-        x = np.vstack([row, row + [0.5 * L / m, gap_over_R * law.R]])
+        m = int(round(40 * law.rc / s))  # periodic row of many cut-offs, nodes exactly s
+        L = m * s  # apart (V0 = s² is the node spacing's: a rounded spacing would bias it)
+        row = np.column_stack([np.arange(m) * s, np.zeros(m)])
+        x = np.vstack([row, row + [0.5 * s, gap_over_R * law.R]])
         owner = np.repeat([0, 1], m)
         box = np.array([L, 8 * law.rc])
         pairs = allocate(x, owner, box, law.rc, 0.0).pairs

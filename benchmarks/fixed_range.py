@@ -1,0 +1,267 @@
+"""Discretisation error at a fixed contact law: R held at 0.6 while the surface is refined.
+
+With ``R = 6h`` (``fixed_packing.py``, ``resolution_ensemble.py``) every mesh carries its
+own contact skin, so refining h changes the model as well as its discretisation and μ is not
+monotone in h. Here the contact law is the package's for every mesh — ``R = 0.6``,
+``rc = 1.5 R``, ``V0 = NkT s²`` (so the force per facet length at a given gap is the same) —
+and only the node spacing changes: h = 0.1 (R/h = 6, ``coarse``), 0.07 (``default``), 0.05
+(``fine``), 0.035 (R/h = 17). The limit h → 0 is then one well-defined continuum model.
+
+Each state (N = 16, NΩ = 1/133, seeds 1–12, at φ = 1.73 (Π ≈ 2) and at the end of the
+compression (Π ≈ 6)) is an equilibrium of the coarse mesh, carried to each finer mesh and
+re-equilibrated there at the same Π (:func:`fixed_packing.measure_carried`: cell rescaled
+until Π matches to 1e-4; network, stability and tangency checked). Every mesh, h = 0.1
+itself included, starts from the carried state expanded by 0.5 % in L, so its relax time
+(equilibria back to the source's Π) is the like-for-like cost of one compression step.
+Errors are against h = 0.035, and each state also gets the Richardson limit of h = 0.07,
+0.05, 0.035. A mesh that does not converge from the h = 0.1 state within the budget is
+redone (``--redo-failed``) from the next coarser mesh's equilibrium; its cost is then left
+out of the cost columns.
+
+    python benchmarks/fixed_range.py [--seeds 1-12] [--workers 2] [--report-only]
+    python benchmarks/fixed_range.py --seeds 8,9,10,12 --redo-failed
+
+Variants already in ``output/fixed_range/fixed_range.json`` are kept (the run resumes).
+"""
+
+# isort: off
+import hydrogel_dolfinx  # noqa: F401
+
+# isort: on
+import json
+import platform
+from pathlib import Path
+
+import numpy as np
+from fixed_packing import (
+    LEVELS,
+    N_OMEGA,
+    N_SIDE,
+    RELAX_BUDGET,
+    TARGET,
+    _tangent,
+    arguments,
+    by_seed,
+    error_summary,
+    measure_carried,
+    pending,
+    richardson,
+    run_seeds,
+    source_states,
+    state_lines,
+    write_report,
+)
+from mpi4py import MPI
+
+from hydrogel_dolfinx.cli import parse_seeds
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.ensemble import launch
+
+OUT = Path("benchmarks/output/fixed_range")
+RANGE = 0.6  # R of every mesh: the package's contact range
+SOURCE_H = 0.1  # the states are equilibria of this mesh (R/h = 6)
+MESHES = {"h0.10": 0.10, "h0.07": 0.07, "h0.05": 0.05, "h0.035": 0.035}
+REFERENCE = "h0.035"
+SERIES = ("h0.07", "h0.05", "h0.035")  # spacing ratios 1.40, 1.43
+STRETCH = 0.005  # ln L: every mesh relaxes from 0.5 % expansion (the cost of one step)
+
+
+def source_run(seed: int) -> Path:
+    return launch(OUT / "sources", N_SIDE, "1/133", seed, TARGET, name=f"h0.10_seed{seed}",
+                  extra=["--surface-spacing", str(SOURCE_H), "--contact-range", "6",
+                         "--snapshots", str(LEVELS["low"])])
+
+
+def config(seed: int, h: float) -> PackingConfig:
+    return PackingConfig(n=N_SIDE, seed=seed, n_omega=N_OMEGA, surface_spacing=h,
+                         contact_range=RANGE / h)
+
+
+def seed_results(seed: int, done: dict, redo_failed: bool = False) -> dict:
+    """The entries ``seed<seed>_<level>``: ``done``'s, plus every mesh missing there."""
+    out = {}
+    for key, entry, source in source_states(source_run(seed), seed, done, out):
+        for name, old in pending(key, entry, MESHES, redo_failed):
+            start, came_from = source, None
+            if old is not None:  # failed from the h = 0.1 state: start from the next mesh up
+                came_from = list(MESHES)[list(MESHES).index(name) - 1]
+                kept = []
+                if not measure_carried(source, config(seed, MESHES[came_from]), RELAX_BUDGET,
+                                       STRETCH, keep=kept)["converged"]:
+                    continue
+                start = kept[0]
+            entry["variants"][name] = measure_carried(start, config(seed, MESHES[name]),
+                                                      RELAX_BUDGET, STRETCH)
+            if came_from is not None:
+                entry["variants"][name]["carried_from"] = came_from
+    return out
+
+
+def preset_summary(results: dict) -> list[str]:
+    """Per mesh: the bias of μ (mean error over the tangent states) with its 2-s.e. bound, the
+    scatter of one state's error, and the cost; then the cheapest mesh whose bound is within
+    2 % and 0.5 % (the targets of the default and the fine preset)."""
+    lines = ["| mesh | R/h | tangent states | bias: mean μ err | bound: abs. mean + 2 s.e. | "
+             "one state: s.d. of μ err | cost per state (s) | cost / h = 0.1 |",
+             "|---|---|---|---|---|---|---|---|"]
+    rows = {}
+    for name, h in MESHES.items():
+        if name == REFERENCE:
+            continue
+        err, cost = [], []
+        for entry in results.values():
+            r, ref = entry["variants"].get(name, {}), entry["variants"].get(REFERENCE, {})
+            if _tangent(r) and _tangent(ref):
+                err.append(r["mu_linear"] / ref["mu_linear"] - 1)
+                if "carried_from" not in r:
+                    cost.append(r["relax_s"] + r["mu_linear_s"])
+        if len(err) < 2:
+            continue
+        e = np.asarray(err)
+        bound = abs(e.mean()) + 2 * e.std(ddof=1) / np.sqrt(e.size)
+        rows[name] = (bound, np.mean(cost))
+        base = rows.get("h0.10", (np.nan, np.nan))[1]
+        lines.append(f"| {name} | {RANGE / h:.3g} | {e.size} | {e.mean():+.2%} | {bound:.2%} | "
+                     f"{e.std(ddof=1):.2%} | {np.mean(cost):.1f} | {np.mean(cost) / base:.1f} |")
+    for target in (0.02, 0.005):
+        ok = [n for n, (b, _) in rows.items() if b <= target]
+        best = min(ok, key=lambda n: rows[n][1]) if ok else None
+        lines.append("")
+        lines.append(f"Cheapest mesh with μ within {target:.1%} of h = 0.035 (bound): "
+                     f"{best or 'none of those measured'}.")
+    return lines
+
+
+def phi_summary(results: dict) -> list[str]:
+    """φ and the skin fraction at equal Π against the reference mesh."""
+    lines = ["| mesh | R/h | states | φ err, mean abs. | φ err, largest | skin fraction err, "
+             "mean abs. |", "|---|---|---|---|---|---|"]
+    for name, h in MESHES.items():
+        dphi, dskin = [], []
+        for entry in results.values():
+            r, ref = entry["variants"].get(name, {}), entry["variants"].get(REFERENCE, {})
+            if "phi" in r and "phi" in ref:
+                dphi.append(abs(r["phi"] / ref["phi"] - 1))
+                dskin.append(abs(r["skin_fraction"] / ref["skin_fraction"] - 1))
+        if dphi:
+            lines.append(f"| {name} | {RANGE / h:.3g} | {len(dphi)} | "
+                         f"{np.mean(dphi):.3%} | {np.max(dphi):.3%} | {np.mean(dskin):.2%} |")
+    return lines
+
+
+def limit_summary(results: dict) -> list[str]:
+    """How far the reference itself is from the Richardson limit, and the observed order."""
+    gaps, orders, failed = [], [], 0
+    for entry in results.values():
+        v = entry["variants"]
+        limit, order = richardson([v.get(n, {}).get("mu_linear", np.nan) for n in SERIES],
+                                  [MESHES[n] for n in SERIES])
+        if np.isfinite(limit) and order > 0 and all(_tangent(v.get(n, {})) for n in SERIES):
+            gaps.append(v[REFERENCE]["mu_linear"] / limit - 1)
+            orders.append(order)
+        else:
+            failed += 1
+    if not gaps:
+        return ["No state has a Richardson limit."]
+    g = np.abs(gaps)
+    return [f"Richardson limit of h = 0.07, 0.05, 0.035 found in {len(gaps)} of "
+            f"{len(gaps) + failed} states (the others are not monotone, have order ≤ 0 or "
+            "are not tangent): "
+            f"h = 0.035 lies within {g.mean():.3%} of it on average (largest {g.max():.3%}); "
+            f"observed order: median {np.median(orders):.1f} "
+            f"(range {min(orders):.1f}–{max(orders):.1f})."]
+
+
+def report(results: dict) -> Path:
+    results = by_seed(results)
+    lines = [f"N = 16, NΩ = 1/133, R = {RANGE} for every mesh, the coarse mesh's "
+             f"equilibrium carried to each finer one; machine {platform.node()}. "
+             "μ: linear response; errors against h = 0.035.", "",
+             "### Every state: μ against h = 0.035", "",
+             *error_summary(results, tuple(MESHES), REFERENCE), "", *limit_summary(results),
+             "", "### Presets: bias, scatter and cost", "", *preset_summary(results),
+             "", "### φ and skin fraction at equal Π", "", *phi_summary(results), ""]
+    for key, entry in results.items():
+        lines += state_lines(key, entry, REFERENCE, SERIES, [MESHES[n] for n in SERIES])
+    return write_report(OUT / "fixed_range.md", lines, _figure, results)
+
+
+def _figure(results: dict) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax1, ax2) = plt.subplots(1, 2, figsize=(10, 4))
+    names = [n for n in MESHES if n != REFERENCE]
+    colors = {"low": "tab:blue", "high": "tab:red"}
+    errors, costs = {n: [] for n in names}, {n: [] for n in names}
+    for key, entry in results.items():
+        v = entry["variants"]
+        ref = v.get(REFERENCE, {})
+        ok = [n for n in names if _tangent(v.get(n, {})) and _tangent(ref)]
+        err = [100 * (v[n]["mu_linear"] / ref["mu_linear"] - 1) if n in ok else np.nan
+               for n in names]
+        ax1.plot([MESHES[n] for n in names], err, "-", color=colors[key.split("_")[1]],
+                 alpha=0.3, lw=0.8)
+        for n, e in zip(names, err, strict=True):
+            if n in ok:
+                errors[n].append(e)
+                costs[n].append(v[n]["relax_s"] + v[n]["mu_linear_s"])
+    shown = [n for n in names if len(errors[n]) > 1]
+    mean = np.array([np.mean(errors[n]) for n in shown])
+    bar = np.array([2 * np.std(errors[n], ddof=1) / np.sqrt(len(errors[n])) for n in shown])
+    ax1.errorbar([MESHES[n] for n in shown], mean, bar, fmt="ko-", lw=2, capsize=3,
+                 label="mean ± 2 s.e.")
+    for level, color in colors.items():
+        ax1.plot([], [], color=color, label=f"one state, Π ≈ {'2' if level == 'low' else '6'}")
+    cost = [np.mean(costs[n]) for n in shown]
+    ax2.errorbar(cost, mean, bar, fmt="ko", capsize=3)
+    ref_cost = [e["variants"][REFERENCE]["relax_s"] + e["variants"][REFERENCE]["mu_linear_s"]
+                for e in results.values() if _tangent(e["variants"].get(REFERENCE, {}))
+                and "carried_from" not in e["variants"][REFERENCE]]
+    if ref_cost:
+        ax2.plot([np.mean(ref_cost)], [0.0], "ko", mfc="none")
+        shown.append(REFERENCE)
+        cost.append(np.mean(ref_cost))
+        mean = np.append(mean, 0.0)
+    for n, x, y in zip(shown, cost, mean, strict=True):
+        ax2.annotate(f"h = {MESHES[n]:g}", (x, y), textcoords="offset points", xytext=(6, 4),
+                     fontsize=8)
+    for ax in (ax1, ax2):
+        for level, style in ((2.0, "--"), (0.5, ":")):
+            for sign in (1, -1):
+                ax.axhline(sign * level, color="0.5", lw=0.8, ls=style)
+        ax.axhline(0, color="0.8", lw=0.6)
+        ax.set_ylabel("μ / μ(h = 0.035) − 1  (%)")
+        ax.set_xscale("log")
+    ax1.set_xticks([MESHES[n] for n in MESHES], [f"{MESHES[n]:g}" for n in MESHES])
+    ax1.minorticks_off()
+    ax2.set_xticks([10, 20, 50, 100, 200], ["10", "20", "50", "100", "200"])
+    ax2.minorticks_off()
+    ax1.set_xlabel(f"surface spacing h (R = {RANGE} fixed)")
+    ax2.set_xlabel("wall s per state: equilibria after a 0.5 % step + μ (linear response)")
+    ax1.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(OUT / "fixed_range.png", dpi=120)
+    plt.close(fig)
+
+
+def main(argv=None) -> int:
+    p = arguments(__doc__, "rerun the meshes that did not converge in the saved results, "
+                           "each carried from the next coarser mesh's equilibrium")
+    a = p.parse_args(argv)
+    if MPI.COMM_WORLD.size != 1:
+        raise SystemExit("benchmarks/fixed_range.py runs serially")
+    OUT.mkdir(parents=True, exist_ok=True)
+    saved = OUT / "fixed_range.json"
+    results = json.loads(saved.read_text()) if saved.exists() else {}
+    if not a.report_only:
+        results = run_seeds(parse_seeds(a.seeds), results, saved, source_run, seed_results,
+                            a.redo_failed, a.workers)
+    print(report(results))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
