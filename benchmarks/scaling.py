@@ -12,10 +12,11 @@ segment after S seconds; it stays resumable (a later call continues it). To comp
 different lengths every figure is also given over a common window, the first K compression
 states of every run, and the 2-rank speed-up over the states both runs share (same φ and Π:
 the two runs follow the same path until a rearrangement goes another way). μ is measured
-only above Π = 0.01 (a rigid packing), so a run stopped before that has no μ time.
+only above Π = 0.01 (a rigid packing), so a run stopped before that has no μ time;
+``--mu-at-checkpoint`` then times both routes on its last saved state instead.
 
     python benchmarks/scaling.py [--sizes 4,6,8,12,16] [--ranks 1,2] [--budget S]
-                                 [--report-only]
+                                 [--report-only] [--mu-at-checkpoint]
 """
 
 # isort: off
@@ -83,6 +84,34 @@ def run_one(n: int, ranks: int, budget: float | None = None) -> Path:
         "wall_s": (old.get("wall_s") or 0.0) + time.perf_counter() - t0,
         "peak_rss_MB_per_rank": max(peaks) if peaks else float("nan")}))
     return path
+
+
+def time_mu_at_checkpoint(path: Path) -> None:
+    """Both μ routes on the last saved state of the run ``path``, on every rank of
+    COMM_WORLD; rank 0 writes ``mu_timing.json``. For runs stopped before μ is measured
+    (Π < 0.01): the cost of a μ hardly depends on Π, so this gives the missing time."""
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+    from hydrogel_dolfinx.model import PackingModel
+
+    comm = MPI.COMM_WORLD
+    t0 = time.perf_counter()
+    model = PackingModel.from_run(path, comm=comm)
+    result = model.equilibrate()
+    if not result.converged:
+        raise RuntimeError(f"{path}: the saved state is not an equilibrium")
+    setup = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    linear = shear_modulus_linear(PackingStrain(model)).mu
+    t1 = time.perf_counter()
+    step = shear_modulus_step(PackingStrain(model), 1e-4).mu
+    t2 = time.perf_counter()
+    record = {"ranks": comm.size, "pressure": model.measure()["pressure"], "setup_s": setup,
+              "relax_iterations": result.iterations, "mu_linear": linear, "mu_step": step,
+              "linear_s": t1 - t0, "step_s": t2 - t1}
+    if comm.rank == 0:
+        (path / "mu_timing.json").write_text(json.dumps(record, indent=1))
 
 
 def measure(path: Path, window: int | None = None) -> dict:
@@ -217,6 +246,19 @@ def report(sizes, ranks) -> Path:
                          "runs share "
                          f"{per_state:.2f} (time), {per_it:.2f} (per SNES iteration); per SNES "
                          f"iteration over every state {whole:.2f}{run}.")
+    timed = {k: json.loads((v / "mu_timing.json").read_text()) for k, v in paths.items()
+             if (v / "mu_timing.json").exists()}
+    if timed:
+        lines += ["", "### μ on the last saved state (runs without a μ time)", "",
+                  "Measured by `--mu-at-checkpoint` (the run is below Π = 0.01, where the "
+                  "protocol measures no μ).", "",
+                  "| N | ranks | dofs | Π of the state | setup (s) | μ linear (s) | μ step (s) | "
+                  "both (s) | μ linear | μ step |", "|---" * 10 + "|"]
+        for (n, p), t in timed.items():
+            lines.append(f"| {n * n} | {p} | {first[(n, p)]['dofs'] if (n, p) in first else ''} "
+                         f"| {t['pressure']:.3g} | {t['setup_s']:.0f} | {t['linear_s']:.3g} | "
+                         f"{t['step_s']:.3g} | {t['linear_s'] + t['step_s']:.3g} | "
+                         f"{t['mu_linear']:.3g} | {t['mu_step']:.3g} |")
     fig, ax = plt.subplots(figsize=(5.2, 3.8))
     for (key, label), colour in zip((("s_per_equilibrium", "per equilibrium"),
                                      ("s_per_iteration", "per SNES iteration"),
@@ -245,17 +287,37 @@ def main(argv=None) -> int:
     p.add_argument("--budget", type=float, default=1800.0,
                    help="seconds per run segment (default 1800; the run stays resumable)")
     p.add_argument("--report-only", action="store_true")
+    p.add_argument("--mu-at-checkpoint", action="store_true",
+                   help="only time both μ routes on the last state of every run of "
+                        "--sizes/--ranks that has no μ time yet (runs nothing else)")
+    p.add_argument("--time-mu-of", type=Path, help=argparse.SUPPRESS)  # the worker of it
     a = p.parse_args(argv)
+    if a.time_mu_of is not None:
+        time_mu_at_checkpoint(a.time_mu_of)
+        return 0
     sizes = [int(s) for s in a.sizes.split(",")]
     ranks = [int(s) for s in a.ranks.split(",")]
     if a.budget is not None and a.budget <= 0:
         p.error("--budget must be positive")
-    if not a.report_only:
+    if not (a.report_only or a.mu_at_checkpoint):
         for n in sizes:
             for r in ranks:
                 # 2 ranks from N = 36 up: below that the problem is too small to split
                 if r == 1 or n >= 6:
                     run_one(n, r, a.budget)
+    if a.mu_at_checkpoint:
+        for n in sizes:
+            for r in ranks:
+                path = OUT / "runs" / f"n{n}_np{r}"
+                if not (path / "checkpoint.npz").exists() or (path / "mu_timing.json").exists():
+                    continue
+                if np.isfinite(measure(path)["s_per_mu"]):
+                    continue
+                cmd = [sys.executable, str(Path(__file__).resolve()), "--time-mu-of", str(path)]
+                if r > 1:
+                    cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(r), *cmd]
+                print(f"N = {n * n}, {r} rank(s): timing μ on the last state ...", flush=True)
+                subprocess.run(cmd, check=False)
     print(report(sizes, ranks))
     return 0
 

@@ -36,11 +36,20 @@ def test_packing_routes_agree_and_step_is_linear(jammed):
     target = PackingStrain(jammed)
     mu_lin = shear_modulus_linear(target).mu
     assert 0.0 < mu_lin < 1.0  # below the monolith (facet slip), above zero (jammed)
-    for eps in (1e-5, 1e-4, 1e-3):
+    # the step route differs from the tangent by O(ε) while the response is smooth; 5ε bounds
+    # it with margin, 1e-6 is the solver tolerance's share. The cut-off leaves a jump in V''
+    # at rc, so the response is smooth only until the set of pairs within rc changes; in this
+    # state (default mesh) the difference is 1.2ε for ε ≤ 1e-5 and 24ε at ε = 1e-4, hence
+    # ε ≤ 1e-5 here
+    deviation = []
+    for eps in (1e-6, 1e-5):
         mu = shear_modulus_step(target, eps).mu
-        # the step route differs from the tangent by O(ε) (the response is smooth but not
-        # exactly linear); 5ε bounds it with margin, 1e-6 is the solver tolerance's share
-        assert abs(mu / mu_lin - 1.0) < 5 * eps + 1e-6, (eps, mu, mu_lin)
+        deviation.append(mu / mu_lin - 1.0)
+        assert abs(deviation[-1]) < 5 * eps + 1e-6, (eps, mu, mu_lin)
+    # first order: ten times the strain, ten times the difference (or both at the solver's
+    # level, when the response is linear to that accuracy)
+    if abs(deviation[1]) > 1e-6:
+        assert deviation[1] / deviation[0] == pytest.approx(10.0, rel=0.2), deviation
     # measuring did not move the state
     assert jammed.solver.assemble_residual().norm() <= jammed.config.atol
 
