@@ -23,7 +23,8 @@ from hydrogel_dolfinx.monolith import osmotic_pressure
 from hydrogel_dolfinx.output import FieldWriter, read_back
 from hydrogel_dolfinx.protocols import CompressionControl, compress
 
-CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20)
+# the coarse mesh: these tests check the mechanics, not the resolution
+CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20, surface_spacing=0.1)
 D = np.array([1.0, -1.0])
 
 

@@ -21,7 +21,8 @@ from hydrogel_dolfinx.state_analysis import (
     vertex_stretch,
 )
 
-CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20)
+# the coarse mesh: these tests check the mechanics, not the resolution
+CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20, surface_spacing=0.1)
 PHI = 1.4  # faceted, still with voids: the first state past it has φ ≈ 1.4-1.5
 EPS = 1e-4
 
