@@ -49,6 +49,7 @@ from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.ensemble import launch, tangent_states
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.monolith import compression_modulus
+from hydrogel_dolfinx.solver import DomainError
 
 OUT = Path("benchmarks/output/fixed_packing")
 N_SIDE, N_OMEGA = 4, 1 / 133
@@ -161,8 +162,11 @@ def measure_carried(source: PackingModel, cfg: PackingConfig, budget: int,
         model.deform_affine([np.exp(stretch)] * 2)
     model.solver.max_it = budget
     t0 = time.perf_counter()
-    converged, iterations, rescales, reason = match_pressure(
-        model, source.measure()["pressure"])
+    try:
+        converged, iterations, rescales, reason = match_pressure(
+            model, source.measure()["pressure"])
+    except DomainError as err:  # the carry itself inverted an element: no start on this mesh
+        converged, iterations, rescales, reason = False, 0, 0, f"DomainError: {err}"
     relax = time.perf_counter() - t0
     out = {"dofs": int(model.V.dofmap.index_map.size_global * 2), "converged": converged,
            "iterations": iterations, "rescales": rescales, "relax_s": relax, "reason": reason}
@@ -314,6 +318,8 @@ def error_summary(results: dict, names=tuple(VARIANTS), reference: str = "h0.05"
 def _reason_name(reason) -> str:
     from petsc4py import PETSc
 
+    if isinstance(reason, str):  # not a SNES outcome (the start was outside the domain)
+        return reason.split(":")[0]
     names = {v: k for k, v in vars(PETSc.SNES.ConvergedReason).items() if k.isupper()}
     return names.get(reason, f"reason {reason}")
 
@@ -329,8 +335,8 @@ def state_lines(key: str, entry: dict, reference: str = "h0.05", series=SPACING_
     """The table of one state: every variant, with its μ error against ``reference`` and
     against the Richardson limit of ``series`` (spacings ``h``)."""
     v = entry["variants"]
-    limit, order = richardson([v[n].get("mu_linear", np.nan) for n in series], h)
-    ref = v[reference].get("mu_linear", np.nan)
+    limit, order = richardson([v.get(n, {}).get("mu_linear", np.nan) for n in series], h)
+    ref = v.get(reference, {}).get("mu_linear", np.nan)
     lines = [f"### {key.replace('_', ', ')}: Π = {entry['pressure']:.2f} NkT "
              f"(μ limit {limit:.4f}, observed order {order:.2f})", "",
              "| variant | dofs | its (rescales) | relax (s) | μ (s) | same network | "

@@ -5,7 +5,8 @@ own contact skin, so refining h changes the model as well as its discretisation 
 monotone in h. Here the contact law is the package's for every mesh — ``R = 0.6``,
 ``rc = 1.5 R``, ``V0 = NkT s²`` (so the force per facet length at a given gap is the same) —
 and only the node spacing changes: h = 0.1 (R/h = 6, ``coarse``), 0.07 (``default``), 0.05
-(``fine``), 0.035 (R/h = 17). The limit h → 0 is then one well-defined continuum model.
+(``fine``), 0.035 and 0.025 (R/h = 24). The limit h → 0 is then one well-defined continuum
+model.
 
 Each state (N = 16, NΩ = 1/133, seeds 1–12, at φ = 1.73 (Π ≈ 2) and at the end of the
 compression (Π ≈ 6)) is an equilibrium of the coarse mesh, carried to each finer mesh and
@@ -13,8 +14,8 @@ re-equilibrated there at the same Π (:func:`fixed_packing.measure_carried`: cel
 until Π matches to 1e-4; network, stability and tangency checked). Every mesh, h = 0.1
 itself included, starts from the carried state expanded by 0.5 % in L, so its relax time
 (equilibria back to the source's Π) is the like-for-like cost of one compression step.
-Errors are against h = 0.035, and each state also gets the Richardson limit of h = 0.07,
-0.05, 0.035. A mesh that does not converge from the h = 0.1 state within the budget is
+Errors are against h = 0.025, and each state also gets the Richardson limit of h = 0.05,
+0.035, 0.025. A mesh that does not converge from the h = 0.1 state within the budget is
 redone (``--redo-failed``) from the next coarser mesh's equilibrium; its cost is then left
 out of the cost columns.
 
@@ -60,10 +61,14 @@ from hydrogel_dolfinx.ensemble import launch
 OUT = Path("benchmarks/output/fixed_range")
 RANGE = 0.6  # R of every mesh: the package's contact range
 SOURCE_H = 0.1  # the states are equilibria of this mesh (R/h = 6)
-MESHES = {"h0.10": 0.10, "h0.07": 0.07, "h0.05": 0.05, "h0.035": 0.035}
-REFERENCE = "h0.035"
-SERIES = ("h0.07", "h0.05", "h0.035")  # spacing ratios 1.40, 1.43
+MESHES = {"h0.10": 0.10, "h0.07": 0.07, "h0.05": 0.05, "h0.035": 0.035, "h0.025": 0.025}
+REFERENCE = "h0.025"
+SERIES = ("h0.05", "h0.035", "h0.025")  # spacing ratios 1.43, 1.40
 STRETCH = 0.005  # ln L: every mesh relaxes from 0.5 % expansion (the cost of one step)
+
+
+def _h(name: str) -> str:
+    return f"h = {MESHES[name]:g}"
 
 
 def source_run(seed: int) -> Path:
@@ -100,7 +105,7 @@ def seed_results(seed: int, done: dict, redo_failed: bool = False) -> dict:
 def preset_summary(results: dict) -> list[str]:
     """Per mesh: the bias of μ (mean error over the tangent states) with its 2-s.e. bound, the
     scatter of one state's error, and the cost; then the cheapest mesh whose bound is within
-    2 % and 0.5 % (the targets of the default and the fine preset)."""
+    2 % and 0.5 % (the targets of the default and the accurate preset)."""
     lines = ["| mesh | R/h | tangent states | bias: mean μ err | bound: abs. mean + 2 s.e. | "
              "one state: s.d. of μ err | cost per state (s) | cost / h = 0.1 |",
              "|---|---|---|---|---|---|---|---|"]
@@ -127,7 +132,7 @@ def preset_summary(results: dict) -> list[str]:
         ok = [n for n, (b, _) in rows.items() if b <= target]
         best = min(ok, key=lambda n: rows[n][1]) if ok else None
         lines.append("")
-        lines.append(f"Cheapest mesh with μ within {target:.1%} of h = 0.035 (bound): "
+        lines.append(f"Cheapest mesh with μ within {target:.1%} of {_h(REFERENCE)} (bound): "
                      f"{best or 'none of those measured'}.")
     return lines
 
@@ -164,10 +169,10 @@ def limit_summary(results: dict) -> list[str]:
     if not gaps:
         return ["No state has a Richardson limit."]
     g = np.abs(gaps)
-    return [f"Richardson limit of h = 0.07, 0.05, 0.035 found in {len(gaps)} of "
+    return [f"Richardson limit of {', '.join(_h(n) for n in SERIES)} found in {len(gaps)} of "
             f"{len(gaps) + failed} states (the others are not monotone, have order ≤ 0 or "
             "are not tangent): "
-            f"h = 0.035 lies within {g.mean():.3%} of it on average (largest {g.max():.3%}); "
+            f"{_h(REFERENCE)} lies within {g.mean():.3%} of it on average (largest {g.max():.3%}); "
             f"observed order: median {np.median(orders):.1f} "
             f"(range {min(orders):.1f}–{max(orders):.1f})."]
 
@@ -176,8 +181,8 @@ def report(results: dict) -> Path:
     results = by_seed(results)
     lines = [f"N = 16, NΩ = 1/133, R = {RANGE} for every mesh, the coarse mesh's "
              f"equilibrium carried to each finer one; machine {platform.node()}. "
-             "μ: linear response; errors against h = 0.035.", "",
-             "### Every state: μ against h = 0.035", "",
+             f"μ: linear response; errors against {_h(REFERENCE)}.", "",
+             f"### Every state: μ against {_h(REFERENCE)}", "",
              *error_summary(results, tuple(MESHES), REFERENCE), "", *limit_summary(results),
              "", "### Presets: bias, scatter and cost", "", *preset_summary(results),
              "", "### φ and skin fraction at equal Π", "", *phi_summary(results), ""]
@@ -233,11 +238,11 @@ def _figure(results: dict) -> None:
             for sign in (1, -1):
                 ax.axhline(sign * level, color="0.5", lw=0.8, ls=style)
         ax.axhline(0, color="0.8", lw=0.6)
-        ax.set_ylabel("μ / μ(h = 0.035) − 1  (%)")
+        ax.set_ylabel(f"μ / μ({_h(REFERENCE)}) − 1  (%)")
         ax.set_xscale("log")
     ax1.set_xticks([MESHES[n] for n in MESHES], [f"{MESHES[n]:g}" for n in MESHES])
     ax1.minorticks_off()
-    ax2.set_xticks([10, 20, 50, 100, 200], ["10", "20", "50", "100", "200"])
+    ax2.set_xticks([10, 20, 50, 100, 200, 500], ["10", "20", "50", "100", "200", "500"])
     ax2.minorticks_off()
     ax1.set_xlabel(f"surface spacing h (R = {RANGE} fixed)")
     ax2.set_xlabel("wall s per state: equilibria after a 0.5 % step + μ (linear response)")

@@ -13,7 +13,8 @@ different lengths every figure is also given over a common window, the first K c
 states of every run, and the 2-rank speed-up over the states both runs share (same φ and Π:
 the two runs follow the same path until a rearrangement goes another way). μ is measured
 only above Π = 0.01 (a rigid packing), so a run stopped before that has no μ time;
-``--mu-at-checkpoint`` then times both routes on its last saved state instead.
+``--mu-at-checkpoint`` times both routes on the last saved state of every run instead, the
+one μ figure measured the same way at every N (and the per-μ exponent fitted over all N).
 
     python benchmarks/scaling.py [--sizes 4,6,8,12,16] [--ranks 1,2] [--budget S]
                                  [--report-only] [--mu-at-checkpoint]
@@ -89,7 +90,8 @@ def run_one(n: int, ranks: int, budget: float | None = None) -> Path:
 def time_mu_at_checkpoint(path: Path) -> None:
     """Both μ routes on the last saved state of the run ``path``, on every rank of
     COMM_WORLD; rank 0 writes ``mu_timing.json``. For runs stopped before μ is measured
-    (Π < 0.01): the cost of a μ hardly depends on Π, so this gives the missing time."""
+    (Π < 0.01) this is the only μ time; for the others it checks that the cost of a μ hardly
+    depends on Π (their in-run μ is at Π = 0.01–0.5)."""
     from mpi4py import MPI
 
     from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
@@ -105,11 +107,15 @@ def time_mu_at_checkpoint(path: Path) -> None:
     t0 = time.perf_counter()
     linear = shear_modulus_linear(PackingStrain(model)).mu
     t1 = time.perf_counter()
-    step = shear_modulus_step(PackingStrain(model), 1e-4).mu
+    try:  # the ε-step can set off a rearrangement that finds no sheared equilibrium
+        step, error = shear_modulus_step(PackingStrain(model), 1e-4).mu, None
+    except RuntimeError as err:
+        step, error = float("nan"), str(err)
     t2 = time.perf_counter()
     record = {"ranks": comm.size, "pressure": model.measure()["pressure"], "setup_s": setup,
               "relax_iterations": result.iterations, "mu_linear": linear, "mu_step": step,
-              "linear_s": t1 - t0, "step_s": t2 - t1}
+              "linear_s": t1 - t0, "step_s": t2 - t1 if error is None else float("nan"),
+              "step_error": error}
     if comm.rank == 0:
         (path / "mu_timing.json").write_text(json.dumps(record, indent=1))
 
@@ -249,16 +255,45 @@ def report(sizes, ranks) -> Path:
     timed = {k: json.loads((v / "mu_timing.json").read_text()) for k, v in paths.items()
              if (v / "mu_timing.json").exists()}
     if timed:
-        lines += ["", "### μ on the last saved state (runs without a μ time)", "",
-                  "Measured by `--mu-at-checkpoint` (the run is below Π = 0.01, where the "
-                  "protocol measures no μ).", "",
+        lines += ["", "### μ on the last saved state of every run", "",
+                  "Measured by `--mu-at-checkpoint`, the same way at every N: the state is "
+                  "loaded and re-equilibrated (setup), then μ by linear response and by the "
+                  "ε = 1e-4 step. Runs stopped early sit below Π = 0.01, where the protocol "
+                  "measures no μ; the in-run column (median over Π = 0.01–0.5) shows how "
+                  "little the cost depends on Π. A step whose μ differs from the linear "
+                  "response by more than 5 % set off a rearrangement (not tangent); its time "
+                  "is that of another computation and is left out of the fits.", "",
                   "| N | ranks | dofs | Π of the state | setup (s) | μ linear (s) | μ step (s) | "
-                  "both (s) | μ linear | μ step |", "|---" * 10 + "|"]
-        for (n, p), t in timed.items():
-            lines.append(f"| {n * n} | {p} | {first[(n, p)]['dofs'] if (n, p) in first else ''} "
+                  "both (s) | in-run both (s) | μ linear | μ step |", "|---" * 11 + "|"]
+        tangent = {}
+        for (n, p), t in sorted(timed.items()):
+            r = first.get((n, p), {})
+            tangent[(n, p)] = bool(abs(t["mu_step"] / t["mu_linear"] - 1) <= 0.05)
+            step = (f"{t['step_s']:.3g}" if tangent[(n, p)] else
+                    "failed" if t.get("step_error") else f"{t['step_s']:.3g}, not tangent")
+            lines.append(f"| {n * n} | {p} | {r.get('dofs', '')} "
                          f"| {t['pressure']:.3g} | {t['setup_s']:.0f} | {t['linear_s']:.3g} | "
-                         f"{t['step_s']:.3g} | {t['linear_s'] + t['step_s']:.3g} | "
+                         f"{step} | {t['linear_s'] + t['step_s']:.3g} | "
+                         f"{r.get('s_per_mu', float('nan')):.3g} | "
                          f"{t['mu_linear']:.3g} | {t['mu_step']:.3g} |")
+        serial_mu = {n: t for (n, p), t in sorted(timed.items()) if p == 1 and (n, p) in first}
+        if len(serial_mu) > 1:
+            dofs = np.array([first[(n, 1)]["dofs"] for n in serial_mu])
+            ok = np.array([tangent[(n, 1)] for n in serial_mu])
+            lin = [t["linear_s"] for t in serial_mu.values()]
+            step = np.array([t["step_s"] for t in serial_mu.values()])
+            lines += ["", f"Fitted exponents of μ on the last state (serial, N = "
+                      f"{', '.join(str(n * n) for n in serial_mu)}): linear response b = "
+                      f"{fit_exponent(dofs, lin):.2f}; strain step b = "
+                      f"{fit_exponent(dofs[ok], step[ok]):.2f} (tangent states, N = "
+                      f"{', '.join(str(n * n) for n, k in zip(serial_mu, ok, strict=True) if k)})."]
+        for n in sizes:
+            if (n, 1) in timed and (n, 2) in timed:
+                t1, t2 = timed[(n, 1)], timed[(n, 2)]
+                same = np.isclose(t1["pressure"], t2["pressure"], rtol=1e-6)
+                lines.append(f"2-rank speed-up of linear-response μ at N = {n * n} (each run's "
+                             f"own last state{'' if same else ', not the same state'}): "
+                             f"{t1['linear_s'] / t2['linear_s']:.2f}.")
     fig, ax = plt.subplots(figsize=(5.2, 3.8))
     for (key, label), colour in zip((("s_per_equilibrium", "per equilibrium"),
                                      ("s_per_iteration", "per SNES iteration"),
@@ -289,7 +324,7 @@ def main(argv=None) -> int:
     p.add_argument("--report-only", action="store_true")
     p.add_argument("--mu-at-checkpoint", action="store_true",
                    help="only time both μ routes on the last state of every run of "
-                        "--sizes/--ranks that has no μ time yet (runs nothing else)")
+                        "--sizes/--ranks not yet timed so (runs nothing else)")
     p.add_argument("--time-mu-of", type=Path, help=argparse.SUPPRESS)  # the worker of it
     a = p.parse_args(argv)
     if a.time_mu_of is not None:
@@ -310,8 +345,6 @@ def main(argv=None) -> int:
             for r in ranks:
                 path = OUT / "runs" / f"n{n}_np{r}"
                 if not (path / "checkpoint.npz").exists() or (path / "mu_timing.json").exists():
-                    continue
-                if np.isfinite(measure(path)["s_per_mu"]):
                     continue
                 cmd = [sys.executable, str(Path(__file__).resolve()), "--time-mu-of", str(path)]
                 if r > 1:

@@ -168,7 +168,7 @@ def _run_monolith(args: argparse.Namespace) -> int:
 
 
 def _add_compress(subparsers: argparse._SubParsersAction) -> None:
-    from .config import RESOLUTIONS, PackingConfig
+    from .config import RESOLUTION_BIAS, RESOLUTIONS, PackingConfig
 
     d = PackingConfig.__dataclass_fields__
     parser = subparsers.add_parser(
@@ -196,10 +196,13 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     arg("--surface-spacing", type=float, default=d["surface_spacing"].default,
         help="dry surface node spacing h (default: from --resolution)")
     arg("--resolution", default="default", choices=tuple(RESOLUTIONS),
-        help="surface spacing h = 0.1 / 0.07 / 0.05 (coarse / default / fine; finer where "
-             "the swelling needs it: min(h, R/(2 sqrt(J0)))) at R = 0.6, where "
-             "--surface-spacing and --contact-range are not given. μ against h = 0.035: "
-             "coarse +8 %%, default +0.9 %%, fine +0.5 %% (benchmarks/RESULTS.md)")
+        help="surface spacing h by name: "
+             + ", ".join(f"{k} {v:g}" for k, v in RESOLUTIONS.items())
+             + " (finer where the swelling needs it: min(h, R/(2 sqrt(J0)))) at R = 0.6, "
+             "where --surface-spacing and --contact-range are not given. μ bias against "
+             "h = 0.025: " + ", ".join(f"{k} {v}".replace("%", "%%")
+                                     for k, v in RESOLUTION_BIAS.items())
+             + " (benchmarks/RESULTS.md)")
     arg("--interior-spacing", type=float, default=None,
         help="interior element size (default min(0.5, 6h))")
     arg("--degree", type=int, default=1, choices=(1, 2),

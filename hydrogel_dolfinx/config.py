@@ -29,17 +29,20 @@ import numpy as np
 from .contact import ContactLaw
 from .monolith import free_swelling_ratio, validate_material
 
-__all__ = ["RESOLUTIONS", "PackingConfig", "default_resolution"]
+__all__ = ["RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig", "default_resolution"]
 
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
 
-# named resolutions: the nominal dry surface spacing h₀ (R = 0.6 for all). μ at 24 fixed
-# states of 16 particles (NΩ = 1/133) against h = 0.035, mean bias: coarse +8 %, default
-# +0.9 %, fine +0.5 % (benchmarks/fixed_range.py, README "Resolution"). The default is the
-# cheapest within 2 %; φ at equal Π is the same on all three to 0.003 %.
-RESOLUTIONS = {"coarse": 0.1, "default": 0.07, "fine": 0.05}
+# named resolutions: the nominal dry surface spacing h₀ (R = 0.6 for all). μ at 18 fixed
+# states of 16 particles (NΩ = 1/133, Π ≈ 2 and 6) against h = 0.025, mean bias and its
+# bound (|mean| + 2 s.e.): coarse +7.8 % (9.8 %), default +1.3 % (2.0 %), fine +0.5 %
+# (0.8 %), accurate +0.1 % (0.4 %) (benchmarks/fixed_range.py, README "Resolution"). The
+# default is the cheapest within 2 %, accurate the cheapest within 0.5 %; φ at equal Π is
+# the same on all of them to 0.003 %.
+RESOLUTIONS = {"coarse": 0.1, "default": 0.07, "fine": 0.05, "accurate": 0.035}
+RESOLUTION_BIAS = {"coarse": "+8 %", "default": "+1.3 %", "fine": "+0.5 %", "accurate": "+0.1 %"}
 DEFAULT_SPACING = RESOLUTIONS["default"]
 
 

@@ -181,7 +181,8 @@ def test_bad_input_is_rejected_before_any_work(tmp_path):
         PackingModel(SMALL, MPI.COMM_SELF, packing=overlapping)
 
 
-@pytest.mark.parametrize("name, h0", [("coarse", 0.1), ("default", 0.07), ("fine", 0.05)])
+@pytest.mark.parametrize("name, h0", [("coarse", 0.1), ("default", 0.07), ("fine", 0.05),
+                                      ("accurate", 0.035)])
 def test_resolution_presets_keep_R_and_two_swollen_spacings(name, h0):
     from hydrogel_dolfinx.config import default_resolution
 
