@@ -21,8 +21,8 @@ from pathlib import Path
 import numpy as np
 
 from hydrogel_dolfinx.cli import parse_fraction
-from hydrogel_dolfinx.ensemble import launch, run_dir
-from hydrogel_dolfinx.plots import pressure_phi_figure
+from hydrogel_dolfinx.plots.curves import pressure_phi_figure
+from hydrogel_dolfinx.protocols.ensemble import launch, run_dir
 
 
 def summarise(path: Path, n: int, n_omega: str, seed: int) -> dict:

@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from hydrogel_dolfinx.facets import fit_amplitude
+from hydrogel_dolfinx.analysis.facets import fit_amplitude
+from hydrogel_dolfinx.analysis.state import analyse_state, summary
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.plots import fraction_label
-from hydrogel_dolfinx.protocols import snapshot_name
-from hydrogel_dolfinx.state_analysis import analyse_state, summary
+from hydrogel_dolfinx.plots.curves import fraction_label
+from hydrogel_dolfinx.protocols.compression import snapshot_name
 
 COLUMNS = ("n_facets", "n_fit", "slip_A", "slip_A_ci", "strain_B_vertex", "strain_B_vertex_ci",
            "strain_B", "delaunay_mean", "delaunay_std", "pressure_small", "pressure_large",

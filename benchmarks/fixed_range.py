@@ -56,7 +56,7 @@ from mpi4py import MPI
 
 from hydrogel_dolfinx.cli import parse_seeds
 from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.ensemble import launch
+from hydrogel_dolfinx.protocols.ensemble import launch
 
 OUT = Path("benchmarks/output/fixed_range")
 RANGE = 0.6  # R of every mesh: the package's contact range

@@ -34,9 +34,9 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_step
-from hydrogel_dolfinx.ensemble import launch, load_run
+from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_step
 from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.protocols.ensemble import launch, load_run
 
 OUT = Path("benchmarks/output/hard_cases")
 N_SIDE = 3
@@ -151,9 +151,9 @@ def report() -> Path:
 
 def core_shell_figures() -> list[Path]:
     """Element pressure of the core–shell packing at free swelling and at its last state."""
+    from hydrogel_dolfinx.analysis.state import analyse_state
     from hydrogel_dolfinx.config import PackingConfig
-    from hydrogel_dolfinx.field_plots import pressure_map
-    from hydrogel_dolfinx.state_analysis import analyse_state
+    from hydrogel_dolfinx.plots.maps import pressure_map
 
     path = OUT / "runs" / "core_shell"
     if not (path / "checkpoint.npz").exists():

@@ -33,7 +33,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrogel_dolfinx.ensemble import launch, load_run
+from hydrogel_dolfinx.protocols.ensemble import launch, load_run
 
 OUT = Path("benchmarks/output/resolution")
 N_OMEGA = "1/133"

@@ -36,11 +36,12 @@ from dolfinx import fem
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from hydrogel_dolfinx import contact, neighbors
-from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+from hydrogel_dolfinx import neighbors
+from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_linear, shear_modulus_step
 from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.contact import node_pair as contact
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols import CompressionControl, compress
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 OUT = Path("benchmarks/output/savings")
 CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrogel_dolfinx.ensemble import load_run
+from hydrogel_dolfinx.protocols.ensemble import load_run
 
 OUT = Path("benchmarks/output/scaling")
 TARGET = 0.5
@@ -94,7 +94,11 @@ def time_mu_at_checkpoint(path: Path) -> None:
     depends on Π (their in-run μ is at Π = 0.01–0.5)."""
     from mpi4py import MPI
 
-    from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+    from hydrogel_dolfinx.analysis.shear import (
+        PackingStrain,
+        shear_modulus_linear,
+        shear_modulus_step,
+    )
     from hydrogel_dolfinx.model import PackingModel
 
     comm = MPI.COMM_WORLD

@@ -35,10 +35,10 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
-from hydrogel_dolfinx.analysis import PackingStrain
+from hydrogel_dolfinx.analysis.shear import PackingStrain
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols import CompressionControl, compress
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
 PRESSURE = 4.0

@@ -23,7 +23,7 @@ import os
 from mpi4py import MPI
 
 from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.protocols import CompressionControl, compress
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 # Parameters: 16 particles, NΩ = 1/133, up to Π ≈ 4 NkT (a shorter run on CI)
 N_SIDE = 4  # particles per side
@@ -62,7 +62,7 @@ if comm.rank == 0:
         rel = f"{r['pressure'] / mono - 1:+.2%}" if mono > 0.05 else "—"
         print(f"{r['phi']:8.4f} {r['pressure']:9.4f} {mono:11.4f} {rel:>10} "
               f"{r['n_contacts']:9d} {r['snes_iterations']:5d}")
-    from hydrogel_dolfinx.plots import pressure_phi_figure
+    from hydrogel_dolfinx.plots.curves import pressure_phi_figure
 
     figure = pressure_phi_figure(
         os.path.join(OUT, "pressure_phi.png"),

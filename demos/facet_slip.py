@@ -28,11 +28,11 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from hydrogel_dolfinx.analysis.state import analyse_state, summary
 from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.field_plots import shear_map, slip_map, vertical_facet
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols import snapshot_name, snapshots_at
-from hydrogel_dolfinx.state_analysis import analyse_state, summary
+from hydrogel_dolfinx.plots.maps import shear_map, slip_map, vertical_facet
+from hydrogel_dolfinx.protocols.compression import snapshot_name, snapshots_at
 
 CI = bool(os.environ.get("CI"))
 N_SIDE = 2 if CI else 6

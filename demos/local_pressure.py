@@ -23,11 +23,11 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from hydrogel_dolfinx.analysis.state import analyse_state, pressure_by_facet_count, summary
 from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.field_plots import pressure_map
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols import snapshots_at
-from hydrogel_dolfinx.state_analysis import analyse_state, pressure_by_facet_count, summary
+from hydrogel_dolfinx.plots.maps import pressure_map
+from hydrogel_dolfinx.protocols.compression import snapshots_at
 
 CI = bool(os.environ.get("CI"))
 N_SIDE = 2 if CI else 4  # particles per side

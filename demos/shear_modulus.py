@@ -21,9 +21,9 @@ import numpy as np
 from mpi4py import MPI
 
 from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.ensemble import bin_by_pressure, load_run, write_binned
-from hydrogel_dolfinx.plots import shear_modulus_figure
-from hydrogel_dolfinx.protocols import CompressionControl, compress
+from hydrogel_dolfinx.plots.curves import shear_modulus_figure
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
+from hydrogel_dolfinx.protocols.ensemble import bin_by_pressure, load_run, write_binned
 
 CI = bool(os.environ.get("CI"))
 N_SIDE = 2  # 4 particles per run

@@ -16,10 +16,10 @@ import numpy as np
 from dolfinx import fem, mesh
 from mpi4py import MPI
 
-from .material import deformation_gradient, flory_rehner_energy
-from .measure import Measurement, StateProbe
-from .monolith import free_swelling_ratio, j_from_phi, validate_material
-from .solver import Equilibrium, SolveResult, energy_measure
+from hydrogel_dolfinx.analysis.measure import Measurement, StateProbe
+from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
+from hydrogel_dolfinx.monolith import free_swelling_ratio, j_from_phi, validate_material
+from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult, energy_measure
 
 __all__ = ["Block", "distorted_unit_square", "solve_block"]
 

@@ -15,7 +15,7 @@ import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
-from . import __version__
+from hydrogel_dolfinx import __version__
 
 __all__ = ["UsageError", "build_parser", "main", "parse_fraction"]
 
@@ -100,8 +100,8 @@ _CSV_HEADER = "phi,J,Pi,K,Pi_over_K,mu"
 def _run_monolith(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .monolith import free_swelling_ratio, monolith_table
-    from .plots import phi_at_pressure
+    from hydrogel_dolfinx.monolith import free_swelling_ratio, monolith_table
+    from hydrogel_dolfinx.plots.curves import phi_at_pressure
 
     n_omegas = _parse_list(args.n_omega, "--n-omega")
     try:
@@ -154,7 +154,7 @@ def _run_monolith(args: argparse.Namespace) -> int:
         )
         written.append(path)
     if not args.no_figure:
-        from .plots import monolith_figure
+        from hydrogel_dolfinx.plots.curves import monolith_figure
 
         written.append(
             monolith_figure(args.out / "monolith.png", [v for _, v in n_omegas], chi=chi)
@@ -168,7 +168,7 @@ def _run_monolith(args: argparse.Namespace) -> int:
 
 
 def _add_compress(subparsers: argparse._SubParsersAction) -> None:
-    from .config import RESOLUTION_BIAS, RESOLUTIONS, PackingConfig
+    from hydrogel_dolfinx.config import RESOLUTION_BIAS, RESOLUTIONS, PackingConfig
 
     d = PackingConfig.__dataclass_fields__
     parser = subparsers.add_parser(
@@ -256,8 +256,8 @@ def _indices(value: str, option: str) -> tuple[int, ...]:
 def _run_compress(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
-    from .config import PackingConfig, default_resolution
-    from .protocols import CompressionControl, compress
+    from hydrogel_dolfinx.config import PackingConfig, default_resolution
+    from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
     target_pressure = _number(args.target_pressure, "--target-pressure")
     target_phi = _number(args.target_phi, "--target-phi")
@@ -295,7 +295,7 @@ def _run_compress(args: argparse.Namespace) -> int:
     except ValueError as err:  # bad target or an --out/--resume conflict, found before work
         raise UsageError(_option_name(str(err))) from None
     if comm.rank == 0:
-        from .plots import pressure_phi_figure
+        from hydrogel_dolfinx.plots.curves import pressure_phi_figure
 
         figure = pressure_phi_figure(
             args.out / "pressure_phi.png",
@@ -309,8 +309,8 @@ def _run_compress(args: argparse.Namespace) -> int:
 
 def _option_name(message: str) -> str:
     """Prefix a PackingConfig/CompressionControl message with the option it refers to."""
-    from .config import PackingConfig
-    from .protocols import CompressionControl
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.protocols.compression import CompressionControl
 
     known = set(PackingConfig.__dataclass_fields__) | set(CompressionControl.__dataclass_fields__)
     first = message.split(" ")[0]
@@ -346,7 +346,7 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def _add_ensemble(subparsers: argparse._SubParsersAction) -> None:
-    from .config import RESOLUTIONS
+    from hydrogel_dolfinx.config import RESOLUTIONS
 
     parser = subparsers.add_parser(
         "ensemble",
@@ -374,8 +374,14 @@ def _add_ensemble(subparsers: argparse._SubParsersAction) -> None:
 def _run_ensemble(args: argparse.Namespace) -> int:
     import numpy as np
 
-    from .ensemble import bin_by_pressure, launch_all, load_run, run_dir, write_binned
-    from .plots import shear_modulus_figure
+    from hydrogel_dolfinx.plots.curves import shear_modulus_figure
+    from hydrogel_dolfinx.protocols.ensemble import (
+        bin_by_pressure,
+        launch_all,
+        load_run,
+        run_dir,
+        write_binned,
+    )
 
     seeds = parse_seeds(args.seeds)
     texts = [t for t, _ in _parse_list(args.n_omega, "--n-omega")]

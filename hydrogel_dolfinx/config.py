@@ -26,8 +26,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .contact import ContactLaw
-from .monolith import free_swelling_ratio, validate_material
+from hydrogel_dolfinx.contact.node_pair import ContactLaw
+from hydrogel_dolfinx.monolith import free_swelling_ratio, validate_material
 
 __all__ = ["RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig", "default_resolution"]
 

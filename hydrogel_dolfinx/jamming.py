@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import minimize
 
-from .periodic import minimum_image
+from hydrogel_dolfinx.periodic import minimum_image
 
 __all__ = ["JammedDisks", "jam_disks", "overlap_energy"]
 

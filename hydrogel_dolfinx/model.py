@@ -16,14 +16,14 @@ from dolfinx import fem
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from .config import PackingConfig
-from .contact_item import ContactItem
-from .geometry import build_packing_mesh, core_cells, mesh_statistics
-from .material import deformation_gradient, flory_rehner_energy
-from .measure import StateProbe
-from .monolith import osmotic_pressure
-from .packing import Packing, bidisperse_grid, check_separated
-from .solver import Equilibrium, SolveResult, energy_measure
+from hydrogel_dolfinx.analysis.measure import StateProbe
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.contact.node_pair_item import ContactItem
+from hydrogel_dolfinx.geometry import build_packing_mesh, core_cells, mesh_statistics
+from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
+from hydrogel_dolfinx.monolith import osmotic_pressure
+from hydrogel_dolfinx.packing import Packing, bidisperse_grid, check_separated
+from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult, energy_measure
 
 __all__ = ["PackingConfig", "PackingModel"]
 

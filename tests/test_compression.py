@@ -15,7 +15,7 @@ from mpi4py import MPI
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.packing import Packing
-from hydrogel_dolfinx.protocols import CompressionControl, compress
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 SMALL = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1)
 
@@ -49,7 +49,7 @@ def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
     assert snap["step"] == first["step"] and snap["phi"] == first["phi"]
     # the ParaView series holds every accepted state; its last step carries the final state:
     # the area average of the element pressure is the network pressure of the row
-    from hydrogel_dolfinx.output import read_back
+    from hydrogel_dolfinx.storage.paraview import read_back
 
     series = tmp_path / "run" / "fields" / "states_00000.pvd"
     assert series.read_text().count("<DataSet") == len(rows)
@@ -202,7 +202,7 @@ def test_first_state_gets_the_long_relaxation_when_the_ordinary_budget_is_short(
         tmp_path, monkeypatch):
     # with a 3-iteration budget the ordinary relaxation of the jammed disks cannot converge;
     # the first state must still be reached (by the long relaxation) and be a minimum
-    import hydrogel_dolfinx.protocols as protocols
+    import hydrogel_dolfinx.protocols.compression as protocols
 
     class ShortBudget(PackingModel):
         def __init__(self, *args, **kwargs):

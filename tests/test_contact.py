@@ -5,7 +5,7 @@ import dataclasses
 import numpy as np
 import pytest
 
-from hydrogel_dolfinx.contact import (
+from hydrogel_dolfinx.contact.node_pair import (
     ContactLaw,
     energy,
     gradient,

@@ -103,7 +103,7 @@ def test_two_particle_squeeze_is_symmetric():
     np.testing.assert_allclose(spread[0], spread[1], rtol=5e-3)
     # contact forces: Newton's third law between the two particles, and zero net force on
     # each at equilibrium (the network balances them)
-    from hydrogel_dolfinx import contact
+    from hydrogel_dolfinx.contact import node_pair as contact
 
     g = model.contact
     grad = contact.gradient(g.law, g.x, g.nlist.pairs, g.box)
@@ -116,7 +116,7 @@ def test_interpenetrating_particles_are_outside_the_domain():
     """A surface node pushed into the neighbouring particle (past the node-pair wall, where
     the contact energy would vanish) makes the state inadmissible: infinite energy, and a
     solve from there is refused, on every rank alike."""
-    from hydrogel_dolfinx.solver import DomainError
+    from hydrogel_dolfinx.solver.minimiser import DomainError
 
     model = PackingModel(CONFIG, MPI.COMM_WORLD)
     _squeezed(model, 0.9 * model.law.R)

@@ -10,11 +10,11 @@ from mpi4py import MPI
 from petsc4py import PETSc
 from taylor import taylor_rates
 
+from hydrogel_dolfinx.analysis.measure import StateProbe
 from hydrogel_dolfinx.block import distorted_unit_square
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
-from hydrogel_dolfinx.measure import StateProbe
 from hydrogel_dolfinx.monolith import free_swelling_ratio
-from hydrogel_dolfinx.solver import (
+from hydrogel_dolfinx.solver.minimiser import (
     DomainError,
     Equilibrium,
     FactorisationError,

@@ -12,15 +12,15 @@ import numpy as np
 import pytest
 
 from hydrogel_dolfinx import neighbors
-from hydrogel_dolfinx.centroids import delaunay_strain, periodic_delaunay
-from hydrogel_dolfinx.facets import (
+from hydrogel_dolfinx.analysis.centroids import delaunay_strain, periodic_delaunay
+from hydrogel_dolfinx.analysis.facets import (
     contact_partner,
     facet_counts,
     facet_kinematics,
     facet_network,
     fit_amplitude,
 )
-from hydrogel_dolfinx.overlap import surface_rings
+from hydrogel_dolfinx.contact.overlap import surface_rings
 from hydrogel_dolfinx.periodic import minimum_image, wrap
 
 D, RC, H, RHO = 1.0, 0.06, 0.025, 0.08

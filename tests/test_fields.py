@@ -11,17 +11,17 @@ from dolfinx import fem
 from mpi4py import MPI
 from scipy.spatial import cKDTree
 
-from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.fields import (
+from hydrogel_dolfinx.analysis.fields import (
     centroid_increments,
     local_fields,
     particle_centroids,
     shear_increment,
 )
+from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.monolith import osmotic_pressure
-from hydrogel_dolfinx.output import FieldWriter, read_back
-from hydrogel_dolfinx.protocols import CompressionControl, compress
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
+from hydrogel_dolfinx.storage.paraview import FieldWriter, read_back
 
 # the coarse mesh: these tests check the mechanics, not the resolution
 CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20, surface_spacing=0.1)

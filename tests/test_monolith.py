@@ -121,7 +121,7 @@ def test_phi_j_round_trip(chi):
 
 
 def test_pressure_phi_figure(tmp_path):
-    from hydrogel_dolfinx.plots import phi_at_pressure, pressure_phi_figure
+    from hydrogel_dolfinx.plots.curves import phi_at_pressure, pressure_phi_figure
 
     phi = np.array([1.2, 1.6, 2.0])
     runs = [

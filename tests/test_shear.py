@@ -5,11 +5,11 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from hydrogel_dolfinx.analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
+from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_linear, shear_modulus_step
 from hydrogel_dolfinx.block import Block
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols import CompressionControl, compress
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 
 @pytest.mark.parallel

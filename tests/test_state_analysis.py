@@ -10,16 +10,16 @@ import numpy as np
 import pytest
 from mpi4py import MPI
 
-from hydrogel_dolfinx import field_plots
-from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols import CompressionControl, compress
-from hydrogel_dolfinx.state_analysis import (
+from hydrogel_dolfinx.analysis.state import (
     analyse_state,
     pressure_by_facet_count,
     summary,
     vertex_stretch,
 )
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.plots import maps as field_plots
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 # the coarse mesh: these tests check the mechanics, not the resolution
 CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20, surface_spacing=0.1)

@@ -29,8 +29,8 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from .analysis import PackingStrain
-from .material import deformation_gradient, first_piola
+from hydrogel_dolfinx.analysis.shear import PackingStrain
+from hydrogel_dolfinx.material import deformation_gradient, first_piola
 
 __all__ = ["centroid_increments", "local_fields", "particle_centroids", "shear_increment"]
 

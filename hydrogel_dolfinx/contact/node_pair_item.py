@@ -19,8 +19,10 @@ import scipy.sparse as sp
 from dolfinx import fem
 from petsc4py import PETSc
 
-from . import contact, neighbors, overlap
-from .contact import ContactLaw
+from hydrogel_dolfinx import neighbors
+from hydrogel_dolfinx.contact import node_pair as contact
+from hydrogel_dolfinx.contact import overlap
+from hydrogel_dolfinx.contact.node_pair import ContactLaw
 
 __all__ = ["ContactItem", "surface_nodes"]
 

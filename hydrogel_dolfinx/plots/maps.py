@@ -28,11 +28,11 @@ from matplotlib.colors import Normalize, TwoSlopeNorm
 from matplotlib.figure import Figure
 from matplotlib.patches import Rectangle
 
-from .facets import fit_amplitude
-from .plots import _save, fraction_label
+from hydrogel_dolfinx.analysis.facets import fit_amplitude
+from hydrogel_dolfinx.plots.curves import _save, fraction_label
 
 if TYPE_CHECKING:  # the figures need no DOLFINx, only the analysis' arrays
-    from .state_analysis import StateAnalysis
+    from hydrogel_dolfinx.analysis.state import StateAnalysis
 
 __all__ = ["facet_angle_figure", "pressure_map", "shear_map", "slip_map", "vertical_facet"]
 

@@ -32,7 +32,7 @@ import numpy as np
 from dolfinx import fem, io
 from dolfinx.mesh import create_submesh
 
-from .fields import particle_centroids
+from hydrogel_dolfinx.analysis.fields import particle_centroids
 
 __all__ = ["FieldWriter", "read_back"]
 
@@ -147,7 +147,7 @@ class FieldWriter:
         """The ``.pvd`` collection as VTKFile writes it on close (``<stem>NNNNNN.pvtu``)."""
         if self.comm.rank != 0:
             return
-        from .io import atomic_write_bytes
+        from hydrogel_dolfinx.storage.rundir import atomic_write_bytes
 
         stem = self.path.stem
         sets = "".join(f'    <DataSet timestep="{t!r}" part="0" file="{stem}{i:06d}.pvtu" />\n'

@@ -29,7 +29,7 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
-from .solver import cholesky_solve
+from hydrogel_dolfinx.solver.minimiser import cholesky_solve
 
 __all__ = ["PackingStrain", "ShearResult", "shear_modulus_linear", "shear_modulus_step"]
 

@@ -18,7 +18,7 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 from scipy.optimize import brentq
 
-from .monolith import compression_modulus, free_swelling_ratio, osmotic_pressure
+from hydrogel_dolfinx.monolith import compression_modulus, free_swelling_ratio, osmotic_pressure
 
 __all__ = [
     "fraction_label", "phi_at_pressure", "monolith_figure", "pressure_phi_figure",

@@ -43,7 +43,7 @@ def software_versions() -> dict[str, str]:
     import scipy
     from petsc4py import PETSc
 
-    from . import __version__
+    from hydrogel_dolfinx import __version__
 
     return {
         "hydrogel_dolfinx": __version__,

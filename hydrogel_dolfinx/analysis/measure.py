@@ -24,8 +24,8 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from .material import deformation_gradient, first_piola, flory_rehner_energy
-from .solver import DomainError, jacobian_points
+from hydrogel_dolfinx.material import deformation_gradient, first_piola, flory_rehner_energy
+from hydrogel_dolfinx.solver.minimiser import DomainError, jacobian_points
 
 __all__ = ["Measurement", "StateProbe"]
 

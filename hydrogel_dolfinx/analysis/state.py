@@ -41,10 +41,22 @@ import numpy as np
 from mpi4py import MPI
 from numpy.typing import NDArray
 
-from .centroids import delaunay_strain, periodic_delaunay
-from .facets import Facet, facet_counts, facet_kinematics, facet_network, fit_amplitude
-from .fields import _forms, centroid_increments, local_fields, particle_centroids, shear_increment
-from .periodic import minimum_image
+from hydrogel_dolfinx.analysis.centroids import delaunay_strain, periodic_delaunay
+from hydrogel_dolfinx.analysis.facets import (
+    Facet,
+    facet_counts,
+    facet_kinematics,
+    facet_network,
+    fit_amplitude,
+)
+from hydrogel_dolfinx.analysis.fields import (
+    _forms,
+    centroid_increments,
+    local_fields,
+    particle_centroids,
+    shear_increment,
+)
+from hydrogel_dolfinx.periodic import minimum_image
 
 __all__ = ["StateAnalysis", "analyse_state", "pressure_by_facet_count", "summary",
            "vertex_stretch"]

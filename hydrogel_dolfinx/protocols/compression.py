@@ -25,14 +25,14 @@ from dataclasses import dataclass
 import numpy as np
 from mpi4py import MPI
 
-from .analysis import PackingStrain, shear_modulus_linear, shear_modulus_step
-from .config import PackingConfig
-from .fields import local_fields
-from .io import RunDirectory
-from .jamming import jam_disks
-from .model import PackingModel
-from .output import FieldWriter
-from .solver import DomainError
+from hydrogel_dolfinx.analysis.fields import local_fields
+from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_linear, shear_modulus_step
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.jamming import jam_disks
+from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.solver.minimiser import DomainError
+from hydrogel_dolfinx.storage.paraview import FieldWriter
+from hydrogel_dolfinx.storage.rundir import RunDirectory
 
 __all__ = ["CompressionControl", "compress", "snapshot_name", "snapshots_at"]
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
 
-from .periodic import minimum_image
+from hydrogel_dolfinx.periodic import minimum_image
 
 __all__ = ["penetrating_nodes", "points_in_polygon", "surface_rings"]
 

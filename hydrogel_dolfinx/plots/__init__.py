@@ -1,0 +1,1 @@
+"""Figures on bare Agg figures: curves (``curves``) and field maps of one state (``maps``)."""
