@@ -121,12 +121,12 @@ def match_pressure(model: PackingModel, target: float, tol: float = PRESSURE_TOL
     starts from the monolith's slope dΠ/d ln L = −2K."""
     result = model.equilibrate()
     iterations = result.iterations
-    lnL, p = [0.0], [model.measure()["pressure"] if result.converged else np.nan]
+    lnL, p = [0.0], [model.observables()["pressure"] if result.converged else np.nan]
     for _ in range(MATCH_STEPS):
         if not result.converged or abs(p[-1] / target - 1.0) <= tol:
             break
         if len(p) == 1:
-            m = model.measure()
+            m = model.observables()
             J = model.config.j0 / m["phi"]
             slope = -2.0 * float(compression_modulus(J, model.config.n_omega))
         else:
@@ -136,7 +136,7 @@ def match_pressure(model: PackingModel, target: float, tol: float = PRESSURE_TOL
         lnL.append(lnL[-1] + step)
         result = model.equilibrate()
         iterations += result.iterations
-        p.append(model.measure()["pressure"] if result.converged else np.nan)
+        p.append(model.observables()["pressure"] if result.converged else np.nan)
     converged = result.converged and abs(p[-1] / target - 1.0) <= tol
     return converged, iterations, len(p) - 1, int(result.reason)
 
@@ -164,7 +164,7 @@ def measure_carried(source: PackingModel, cfg: PackingConfig, budget: int,
     t0 = time.perf_counter()
     try:
         converged, iterations, rescales, reason = match_pressure(
-            model, source.measure()["pressure"])
+            model, source.observables()["pressure"])
     except DomainError as err:  # the carry itself inverted an element: no start on this mesh
         converged, iterations, rescales, reason = False, 0, 0, f"DomainError: {err}"
     relax = time.perf_counter() - t0
@@ -174,7 +174,7 @@ def measure_carried(source: PackingModel, cfg: PackingConfig, budget: int,
         return out
     out["negative_eigenvalues"] = model.negative_eigenvalues()
     out["same_network"] = model.contact.contacts() == source.contact.contacts()
-    m = model.measure()
+    m = model.observables()
     t0 = time.perf_counter()
     mu_linear = shear_modulus_linear(PackingStrain(model)).mu
     out["mu_linear_s"] = time.perf_counter() - t0
@@ -210,7 +210,7 @@ def source_states(path: Path, seed: int, done: dict, out: dict):
             raise RuntimeError(f"source seed {seed} {level} is not an equilibrium")
         key = f"seed{seed}_{level}"
         entry = out[key] = {"variants": dict(done.get(key, {}).get("variants", {}))}
-        entry["pressure"] = source.measure()["pressure"]
+        entry["pressure"] = source.observables()["pressure"]
         yield key, entry, source
 
 

@@ -158,7 +158,7 @@ def core_shell_figures() -> list[Path]:
     path = OUT / "runs" / "core_shell"
     if not (path / "checkpoint.npz").exists():
         return []
-    free = PackingModel(PackingConfig(**load_run(path)["config"]), MPI.COMM_SELF)
+    free = PackingModel(PackingConfig.from_dict(load_run(path)["config"]), MPI.COMM_SELF)
     last = PackingModel.from_run(path, comm=MPI.COMM_SELF)
     figures = []
     for name, model in (("free", free), ("last", last)):

@@ -149,7 +149,7 @@ def p1_vs_p2(model: PackingModel) -> dict:
            "p2_min_J_nodes": model2.solver._min_J_nodes()}
     if not result.converged:  # reported as it is: no P2 numbers from an unconverged state
         return out
-    m1, m2 = model.measure(), model2.measure()
+    m1, m2 = model.observables(), model2.observables()
     t_mu1, mu1 = _best_time(lambda: shear_modulus_linear(PackingStrain(model)).mu, 1)
     t_mu2, mu2 = _best_time(lambda: shear_modulus_linear(PackingStrain(model2)).mu, 1)
     out.update(pressure=[m1["pressure"], m2["pressure"]], phi=[m1["phi"], m2["phi"]],

@@ -116,7 +116,7 @@ def time_mu_at_checkpoint(path: Path) -> None:
     except RuntimeError as err:
         step, error = float("nan"), str(err)
     t2 = time.perf_counter()
-    record = {"ranks": comm.size, "pressure": model.measure()["pressure"], "setup_s": setup,
+    record = {"ranks": comm.size, "pressure": model.observables()["pressure"], "setup_s": setup,
               "relax_iterations": result.iterations, "mu_linear": linear, "mu_step": step,
               "linear_s": t1 - t0, "step_s": t2 - t1 if error is None else float("nan"),
               "step_error": error}

@@ -19,7 +19,8 @@ from mpi4py import MPI
 from hydrogel_dolfinx.analysis.measure import Measurement, StateProbe
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.monolith import free_swelling_ratio, j_from_phi, validate_material
-from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult, energy_measure
+from hydrogel_dolfinx.solver.domain import JacobianDomain, energy_measure
+from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult
 
 __all__ = ["Block", "distorted_unit_square", "solve_block"]
 
@@ -70,15 +71,17 @@ class Block:
         self.bc.set(self.u.x.array)
         dx = energy_measure(msh, degree)
         energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * dx
-        self.solver = Equilibrium(self.u, energy, bcs=[self.bc], atol=atol)
+        self.domain = JacobianDomain(self.u)
+        self.solver = Equilibrium(self.u, energy, bcs=[self.bc], items=[self.domain], atol=atol)
         self.result = self.solver.solve().raise_if_failed()
-        self.probe = StateProbe(self.u, n_omega, chi, free_swelling_ratio(n_omega, chi), dx=dx)
+        self.probe = StateProbe(self.u, n_omega, chi, free_swelling_ratio(n_omega, chi), dx=dx,
+                                domain=self.domain)
         self.X = V.tabulate_dof_coordinates()[:, :2].copy()
         self._u0 = self.u.x.array.copy()
         self._g0 = self.g.x.array.copy()
 
-    def measure(self) -> Measurement:
-        return self.probe.measure()
+    def measurement(self) -> Measurement:
+        return self.probe.measurement()
 
     def strain(self, e: float) -> None:
         G = np.array([1.0 + e, 1.0 - e])
@@ -106,7 +109,7 @@ def solve_block(
     """Equilibrium of the block at volume fraction φ and axial shear ε; returns its stress."""
     block = Block(n_omega, phi, chi=chi, n=n, degree=degree, comm=comm, atol=atol)
     if shear == 0.0:
-        return block.measure(), block.result
+        return block.measurement(), block.result
     block.strain(shear)
     result = block.solver.solve().raise_if_failed()
-    return block.measure(), result
+    return block.measurement(), result

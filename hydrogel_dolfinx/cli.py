@@ -10,12 +10,12 @@ imported inside the run functions, so ``--help`` and ``monolith`` stay light.
 from __future__ import annotations
 
 import argparse
-import math
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
 
 from hydrogel_dolfinx import __version__
+from hydrogel_dolfinx.parameters import parse_fraction
 
 __all__ = ["UsageError", "build_parser", "main", "parse_fraction"]
 
@@ -24,26 +24,6 @@ PROG = "hydrogel-dolfinx"
 
 class UsageError(ValueError):
     """Invalid command-line input; the message names the offending option."""
-
-
-def parse_fraction(text: str) -> float:
-    """Parse ``"1/133"``, ``"0.05"`` or ``"5e-2"`` into a finite float.
-
-    Raises ``ValueError`` quoting ``text`` if it is not a number or a ratio ``a/b`` of two.
-    """
-    parts = text.strip().split("/")
-    try:
-        if len(parts) == 1:
-            value = float(parts[0])
-        elif len(parts) == 2:
-            value = float(parts[0]) / float(parts[1])
-        else:
-            raise ValueError
-    except (ValueError, ZeroDivisionError):
-        raise ValueError(f"cannot parse {text!r} as a number or a fraction a/b") from None
-    if not math.isfinite(value):
-        raise ValueError(f"{text!r} is not a finite number")
-    return value
 
 
 def _parse_list(text: str, option: str) -> list[tuple[str, float]]:
@@ -167,10 +147,20 @@ def _run_monolith(args: argparse.Namespace) -> int:
 # --------------------------------------------------------------------------- compress
 
 
-def _add_compress(subparsers: argparse._SubParsersAction) -> None:
-    from hydrogel_dolfinx.config import RESOLUTION_BIAS, RESOLUTIONS, PackingConfig
+def _model_options(parser: argparse.ArgumentParser, skip: tuple[str, ...] = ()) -> None:
+    """Every parameter of PackingConfig and CompressionControl, declared once there."""
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.parameters import add_options
+    from hydrogel_dolfinx.protocols.stepping import CompressionControl
 
-    d = PackingConfig.__dataclass_fields__
+    add_options(parser.add_argument_group("packing (mesh, material, contact, solver)"),
+                PackingConfig, skip)
+    add_options(parser.add_argument_group("compression protocol"), CompressionControl, skip)
+    parser.add_argument("--no-shear", action="store_true",
+                        help="skip μ at every state (NaN in the mu_* columns): compression only")
+
+
+def _add_compress(subparsers: argparse._SubParsersAction) -> None:
     parser = subparsers.add_parser(
         "compress",
         help="compress a periodic bidisperse packing from free swelling to a target Π or φ",
@@ -178,63 +168,76 @@ def _add_compress(subparsers: argparse._SubParsersAction) -> None:
             "Quasi-static compression of n×n Flory–Rehner particles in a periodic square cell: "
             "affine steps of the cell and all nodes, each re-equilibrated with PETSc SNES. "
             "Writes compression.csv (a row per accepted state), run.json, checkpoint.npz and "
-            "pressure_phi.png to --out; --resume continues an interrupted run."
+            "pressure_phi.png to --out; --resume continues an interrupted run or extends a "
+            "finished one to a new target."
         ),
     )
-    arg = parser.add_argument
-    arg("--n", type=int, default=d["n"].default, help="particles per side, N = n² (≥ 2)")
-    arg("--seed", type=int, default=d["seed"].default, help="species assignment / jitter seed")
-    arg("--n-omega", default="1/133", help="cross-links per solvent volume NΩ (e.g. 1/133)")
-    arg("--chi", default="0", help="Flory χ (default 0)")
-    arg("--ratio", type=float, default=d["ratio"].default,
-        help="dry radius ratio large/small (default %(default)s)")
-    arg("--clearance", type=float, default=d["clearance"].default,
-        help="initial gap between swollen grid neighbours, in contact cut-offs "
-             "(default %(default)s)")
-    arg("--target-pressure", default=None, help="stop at Π ≥ this (NkT); default 4")
-    arg("--target-phi", default=None, help="stop at φ ≥ this instead")
-    arg("--surface-spacing", type=float, default=d["surface_spacing"].default,
-        help="dry surface node spacing h (default: from --resolution)")
-    arg("--resolution", default="default", choices=tuple(RESOLUTIONS),
-        help="surface spacing h by name: "
-             + ", ".join(f"{k} {v:g}" for k, v in RESOLUTIONS.items())
-             + " (finer where the swelling needs it: min(h, R/(2 sqrt(J0)))) at R = 0.6, "
-             "where --surface-spacing and --contact-range are not given. μ bias against "
-             "h = 0.025: " + ", ".join(f"{k} {v}".replace("%", "%%")
-                                     for k, v in RESOLUTION_BIAS.items())
-             + " (benchmarks/RESULTS.md)")
-    arg("--interior-spacing", type=float, default=None,
-        help="interior element size (default min(0.5, 6h))")
-    arg("--degree", type=int, default=1, choices=(1, 2),
-        help="Lagrange degree of u (P2 packings stall: the node-pair contact folds a surface "
-             "element, README Limitations)")
-    arg("--contact-range", type=float, default=d["contact_range"].default,
-        help="R / h (default: R = 0.6)")
-    arg("--contact-strength", type=float, default=d["contact_strength"].default,
-        help="V0 / (NkT h²)")
-    arg("--contact-exponent", type=float, default=d["contact_exponent"].default, help="a")
-    arg("--cutoff", type=float, default=d["cutoff"].default, help="rc / R")
-    arg("--atol", type=float, default=d["atol"].default, help="absolute residual tolerance")
-    arg("--core-shell", default="", metavar="LIST",
-        help="particles (0-based indices, comma list) with a concentric core of another NΩ")
-    arg("--core-radius", type=float, default=d["core_radius"].default,
-        help="core dry radius / particle dry radius (default %(default)s)")
-    arg("--core-n-omega", default="1/20", help="NΩ of the cores (default 1/20)")
-    arg("--step", type=float, default=0.01, help="initial compression step −Δ ln L")
-    arg("--max-step", type=float, default=0.05, help="largest compression step")
-    arg("--max-pressure-step", type=float, default=0.5, help="largest Π increase per step")
-    arg("--no-shear", action="store_true",
-        help="skip μ at every state (NaN in the mu_* columns): compression only")
+    _model_options(parser)
+    arg = parser.add_argument_group("output").add_argument
     arg("--out", type=Path, default=Path("results/compress"), help="output directory")
     arg("--snapshots", default="1.5,1.73,1.9,2.1",
         help="keep the first state past each of these φ in OUT/snapshots (comma list, "
              "'' for none)")
     arg("--fields", action="store_true",
         help="write every state (element pressure, particle) to OUT/fields/*.pvd for ParaView")
-    arg("--resume", action="store_true", help="continue the run saved in --out")
+    arg("--resume", action="store_true",
+        help="continue the run saved in --out (targets and max-steps may change)")
+    arg("--from-snapshot", default=None, metavar="NAME",
+        help="with --resume: continue from OUT/snapshots/NAME.npz instead of the checkpoint")
     arg("--quiet", action="store_true", help="no per-step lines (progress bar only)")
     arg("--no-progress", action="store_true", help="no progress bar")
     parser.set_defaults(run=_run_compress)
+
+
+def _parameters(args: argparse.Namespace):
+    """(PackingConfig, CompressionControl) of the command line; UsageError names the option."""
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.parameters import ParameterError, option, values_from
+    from hydrogel_dolfinx.protocols.stepping import CompressionControl
+
+    try:
+        config = PackingConfig(**values_from(args, PackingConfig))
+        given = values_from(args, CompressionControl)
+        if "target_phi" in given and "target_pressure" not in given:
+            given["target_pressure"] = None  # φ alone is the target
+        if args.no_shear:
+            given["shear_eps"] = None
+        control = CompressionControl(**given)
+    except ParameterError as err:
+        raise UsageError(f"{option(err.parameter)}: {err.detail}") from None
+    return config, control
+
+
+def _run_compress(args: argparse.Namespace) -> int:
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.parameters import ParameterError, option
+    from hydrogel_dolfinx.protocols.compression import compress
+    from hydrogel_dolfinx.storage.rundir import RunFileError
+
+    config, control = _parameters(args)
+    snapshots = [_number(v, "--snapshots") for v in args.snapshots.split(",") if v.strip()]
+    comm = MPI.COMM_WORLD
+    log = None if args.quiet else print
+    try:
+        rows = compress(config, control, args.out, resume=args.resume, comm=comm,
+                        progress=not args.no_progress, log=log, snapshots=snapshots,
+                        fields=args.fields, from_snapshot=args.from_snapshot)
+    except ParameterError as err:  # a target the material cannot reach, found before work
+        raise UsageError(f"{option(err.parameter)}: {err.detail}") from None
+    except (ValueError, RunFileError) as err:  # --out/--resume conflicts, damaged run files
+        raise UsageError(str(err)) from None
+    if comm.rank == 0:
+        from hydrogel_dolfinx.plots.curves import pressure_phi_figure
+
+        figure = pressure_phi_figure(
+            args.out / "pressure_phi.png",
+            [{"n_omega": config.n_omega, "chi": config.chi, "label": f"N = {config.n**2}",
+              "phi": [r["phi"] for r in rows], "pressure": [r["pressure"] for r in rows]}],
+        )
+        _print_pressure_table(rows)
+        print(f"wrote {args.out / 'compression.csv'}, {args.out / 'run.json'}, {figure}")
+    return 0
 
 
 def _number(value: str | None, option: str) -> float | None:
@@ -244,82 +247,6 @@ def _number(value: str | None, option: str) -> float | None:
         return parse_fraction(value)
     except ValueError as err:
         raise UsageError(f"{option}: {err}") from None
-
-
-def _indices(value: str, option: str) -> tuple[int, ...]:
-    try:
-        return tuple(int(v) for v in value.split(",") if v.strip())
-    except ValueError:
-        raise UsageError(f"{option}: expected a comma list of integers, got {value!r}") from None
-
-
-def _run_compress(args: argparse.Namespace) -> int:
-    from mpi4py import MPI
-
-    from hydrogel_dolfinx.config import PackingConfig, default_resolution
-    from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
-
-    target_pressure = _number(args.target_pressure, "--target-pressure")
-    target_phi = _number(args.target_phi, "--target-phi")
-    if target_pressure is None and target_phi is None:
-        target_pressure = 4.0
-    try:
-        n_omega, chi = _number(args.n_omega, "--n-omega"), _number(args.chi, "--chi")
-        spacing, contact_range = default_resolution(
-            n_omega, chi, args.surface_spacing, args.contact_range, args.resolution)
-        config = PackingConfig(
-            n=args.n, seed=args.seed, n_omega=n_omega,
-            chi=chi, ratio=args.ratio, clearance=args.clearance,
-            surface_spacing=spacing,
-            interior_spacing=args.interior_spacing, degree=args.degree,
-            contact_range=contact_range, contact_strength=args.contact_strength,
-            contact_exponent=args.contact_exponent, cutoff=args.cutoff, atol=args.atol,
-            core_particles=_indices(args.core_shell, "--core-shell"),
-            core_radius=args.core_radius,
-            core_n_omega=_number(args.core_n_omega, "--core-n-omega"),
-        )
-        control = CompressionControl(
-            target_pressure=target_pressure, target_phi=target_phi, step=args.step,
-            max_step=args.max_step, max_pressure_step=args.max_pressure_step,
-            **({"shear_eps": None} if args.no_shear else {}),
-        )
-    except ValueError as err:
-        raise UsageError(_option_name(str(err))) from None
-    snapshots = [_number(v, "--snapshots") for v in args.snapshots.split(",") if v.strip()]
-    comm = MPI.COMM_WORLD
-    log = None if args.quiet else print
-    try:
-        rows = compress(config, control, args.out, resume=args.resume, comm=comm,
-                        progress=not args.no_progress, log=log, snapshots=snapshots,
-                        fields=args.fields)
-    except ValueError as err:  # bad target or an --out/--resume conflict, found before work
-        raise UsageError(_option_name(str(err))) from None
-    if comm.rank == 0:
-        from hydrogel_dolfinx.plots.curves import pressure_phi_figure
-
-        figure = pressure_phi_figure(
-            args.out / "pressure_phi.png",
-            [{"n_omega": config.n_omega, "chi": config.chi, "label": f"N = {args.n**2}",
-              "phi": [r["phi"] for r in rows], "pressure": [r["pressure"] for r in rows]}],
-        )
-        _print_pressure_table(rows)
-        print(f"wrote {args.out / 'compression.csv'}, {args.out / 'run.json'}, {figure}")
-    return 0
-
-
-def _option_name(message: str) -> str:
-    """Prefix a PackingConfig/CompressionControl message with the option it refers to."""
-    from hydrogel_dolfinx.config import PackingConfig
-    from hydrogel_dolfinx.protocols.compression import CompressionControl
-
-    known = set(PackingConfig.__dataclass_fields__) | set(CompressionControl.__dataclass_fields__)
-    first = message.split(" ")[0]
-    if first in known:
-        option = {"core_particles": "core_shell"}.get(first, first)
-        return f"--{option.replace('_', '-')}: {message}"
-    if message.startswith("mesh too coarse"):
-        return f"--surface-spacing: {message}"
-    return message
 
 
 def _print_pressure_table(rows: list[dict]) -> None:

@@ -28,6 +28,7 @@ import numpy as np
 
 from hydrogel_dolfinx.contact.node_pair import ContactLaw
 from hydrogel_dolfinx.monolith import free_swelling_ratio, validate_material
+from hydrogel_dolfinx.parameters import ParameterError, check_positive, from_dict, parameter
 
 __all__ = ["RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig", "default_resolution"]
 
@@ -70,6 +71,10 @@ def default_resolution(n_omega, chi=0.0, surface_spacing=None, contact_range=Non
     return h0, contact_range
 
 
+def _material_error(err: ValueError) -> ParameterError:
+    return ParameterError("chi" if str(err).startswith("chi") else "n_omega", str(err))
+
+
 def _range_ratio(h: float) -> float:
     # R/h with R = 0.6, rounded so that whole ratios stay whole (0.6/0.1 is 5.999999999999999
     # in floating point): the stored parameters of a run must compare equal when it resumes
@@ -80,34 +85,58 @@ def _range_ratio(h: float) -> float:
 class PackingConfig:
     """Every number that defines a packing simulation (units: NkT = 1, small dry radius 1)."""
 
-    n: int = 4  # particles per side, N = n²
-    seed: int = 1
-    n_omega: float = 1 / 133
-    chi: float = 0.0
-    ratio: float = 1.4  # dry radius ratio large/small
-    surface_spacing: float | None = None  # dry surface node spacing h (None: see module doc)
-    interior_spacing: float | None = None  # default: geometry's graded choice
-    degree: int = 1  # P1 or P2 displacement
-    contact_range: float | None = None  # R / h (None: see module doc)
-    contact_strength: float = 1.0  # V0 / (NkT h²)
-    contact_exponent: float = 12.0  # a
-    cutoff: float = 1.5  # rc / R
-    clearance: float = 3.0  # initial gap between swollen grid neighbours, in units of rc
-    jitter: float = 0.25  # random site displacement, in units of rc (breaks grid symmetry)
-    atol: float = 1e-9  # ‖∇E‖₂ accepted as equilibrium
+    n: int = parameter(4, "particles per side, N = n² (≥ 2)")
+    seed: int = parameter(1, "seed of the species assignment and the site jitter")
+    n_omega: float = parameter(1 / 133, "cross-links per solvent volume NΩ", shown="1/133")
+    chi: float = parameter(0.0, "Flory χ")
+    ratio: float = parameter(1.4, "dry radius ratio large/small")
+    resolution: str = parameter(
+        "default", "surface spacing h by name (with R = 0.6), where surface_spacing and "
+        "contact_range are not given: " + ", ".join(
+            f"{k} {v:g} (μ {RESOLUTION_BIAS[k]})" for k, v in RESOLUTIONS.items())
+        + "; finer where the swelling needs it, min(h, R/(2√J0))", kind="str",
+        states=False, choices=tuple(RESOLUTIONS))
+    surface_spacing: float | None = parameter(
+        None, "dry surface node spacing h (default: from resolution)", "dry length")
+    interior_spacing: float | None = parameter(
+        None, "interior element size (default min(0.5, 6h))", "dry length")
+    degree: int = parameter(1, "Lagrange degree of u, 1 or 2 (P2 packings stall with the "
+                            "node-pair contact, README Limitations)")
+    contact_range: float | None = parameter(None, "contact length R / h (default: R = 0.6)")
+    contact_strength: float = parameter(1.0, "contact strength V0 / (NkT s²), s the dry "
+                                        "surface node spacing")
+    contact_exponent: float = parameter(12.0, "contact exponent a")
+    cutoff: float = parameter(1.5, "contact cut-off rc / R")
+    clearance: float = parameter(3.0, "initial gap between swollen grid neighbours", "rc")
+    jitter: float = parameter(0.25, "random site displacement (breaks the grid symmetry)",
+                              "rc")
+    atol: float = parameter(1e-9, "‖∇E‖₂ accepted as equilibrium", "NkT·dry length")
+    newton_iterations: int = parameter(40, "Newton iterations per solve phase")
     # core–shell particles: these particles get a concentric core of dry radius
     # core_radius × their own, made of NΩ = core_n_omega (same χ); the rest is the shell
-    core_particles: tuple[int, ...] = ()
-    core_radius: float = 0.5
-    core_n_omega: float = 1 / 20
+    core_particles: tuple[int, ...] = parameter(
+        (), "particles (0-based indices, comma list) with a concentric core of another NΩ")
+    core_radius: float = parameter(0.5, "core dry radius / particle dry radius")
+    core_n_omega: float = parameter(1 / 20, "NΩ of the cores", shown="1/20")
 
     def __post_init__(self):
         object.__setattr__(self, "core_particles", tuple(int(k) for k in self.core_particles))
-        h, c = default_resolution(self.n_omega, self.chi, self.surface_spacing,
-                                  self.contact_range)
+        if self.resolution not in RESOLUTIONS:
+            raise ParameterError("resolution", f"resolution must be one of "
+                                 f"{sorted(RESOLUTIONS)}, got {self.resolution!r}")
+        try:
+            h, c = default_resolution(self.n_omega, self.chi, self.surface_spacing,
+                                      self.contact_range, self.resolution)
+        except ValueError as err:
+            raise _material_error(err) from None
         object.__setattr__(self, "surface_spacing", h)
         object.__setattr__(self, "contact_range", c)
         self.validate()
+
+    @classmethod
+    def from_dict(cls, values) -> PackingConfig:
+        """The config of a saved run (``run.json``); parameters it predates get defaults."""
+        return from_dict(cls, values, "packing parameters")
 
     # -- derived ---------------------------------------------------------------------------
     @property
@@ -127,44 +156,40 @@ class PackingConfig:
                           a=self.contact_exponent, rc=self.cutoff * R)
 
     def as_dict(self) -> dict:
-        """JSON-ready parameters (``PackingConfig(**d)`` restores them). The core fields are
-        left out without cores, so ordinary runs keep the parameters of earlier versions
-        (and resume)."""
+        """JSON-ready parameters (:meth:`from_dict` restores them)."""
         d = dataclasses.asdict(self)
         d["core_particles"] = list(self.core_particles)
-        if not self.core_particles:
-            for key in ("core_particles", "core_radius", "core_n_omega"):
-                del d[key]
         return d
 
     def validate(self) -> None:
         """Clear errors naming the parameter, before any mesh is built."""
         if int(self.n) != self.n or self.n < 2:
-            raise ValueError(f"n must be an integer >= 2, got {self.n!r}")
-        validate_material(self.n_omega, self.chi, 2)
+            raise ParameterError("n", f"n must be an integer >= 2, got {self.n!r}")
+        try:
+            validate_material(self.n_omega, self.chi, 2)
+        except ValueError as err:
+            raise _material_error(err) from None
         if self.degree not in (1, 2):
-            raise ValueError(f"degree must be 1 or 2, got {self.degree!r}")
-        if not self.surface_spacing > 0:
-            raise ValueError(f"surface_spacing must be > 0, got {self.surface_spacing!r}")
-        for name in ("contact_range", "contact_strength", "contact_exponent", "clearance"):
-            if not getattr(self, name) > 0:
-                raise ValueError(f"{name} must be > 0, got {getattr(self, name)!r}")
+            raise ParameterError("degree", f"degree must be 1 or 2, got {self.degree!r}")
+        check_positive(self, "surface_spacing", "contact_range", "contact_strength",
+                       "contact_exponent", "clearance", "atol", "newton_iterations",
+                       "ratio")
+        if self.interior_spacing is not None:
+            check_positive(self, "interior_spacing")
         if not self.cutoff > 1.0:
-            raise ValueError(f"cutoff (rc/R) must be > 1, got {self.cutoff!r}")
+            raise ParameterError("cutoff", f"cutoff (rc/R) must be > 1, got {self.cutoff!r}")
         if not 0 <= self.jitter <= 0.25 * self.clearance:
-            raise ValueError(
-                f"jitter must lie in [0, clearance/4] = [0, {0.25 * self.clearance}], "
-                f"got {self.jitter!r}"
-            )
-        if not self.atol > 0:
-            raise ValueError(f"atol must be > 0, got {self.atol!r}")
+            raise ParameterError(
+                "jitter", f"jitter must lie in [0, clearance/4] = [0, {0.25 * self.clearance}]"
+                f", got {self.jitter!r}")
         self._validate_cores()
         stretch = np.sqrt(self.j0)
         h, R = self.surface_spacing, self.contact_range * self.surface_spacing
         rc = self.cutoff * R
         # nodes of one surface must not poke between the swollen nodes of another
         if R < MIN_SWOLLEN_SPACINGS * stretch * h * (1.0 - 1e-12):
-            raise ValueError(
+            raise ParameterError(
+                "contact_range",
                 f"contact_range R/h = {self.contact_range:g} is too short for n_omega = "
                 f"{self.n_omega:g}: R = {R:.3g} must be >= {MIN_SWOLLEN_SPACINGS:g} swollen "
                 f"surface spacings sqrt(J0)·h = {stretch * h:.3g} (else surfaces interpenetrate "
@@ -172,7 +197,8 @@ class PackingConfig:
             )
         # the skin (≈ R) must stay a small part of the smallest swollen particle
         if rc > 0.5 * stretch:
-            raise ValueError(
+            raise ParameterError(
+                "surface_spacing",
                 f"mesh too coarse for the contact range: surface_spacing h = {h:g} gives a "
                 f"contact cut-off rc = {rc:.3g} > half the swollen small radius "
                 f"({0.5 * stretch:.3g}); use surface_spacing <= "
@@ -186,15 +212,18 @@ class PackingConfig:
         n_particles = self.n * self.n
         bad = [k for k in cores if not 0 <= k < n_particles]
         if bad or len(set(cores)) != len(cores):
-            raise ValueError(
+            raise ParameterError(
+                "core_particles",
                 f"core_particles must be distinct particle indices in [0, {n_particles - 1}], "
                 f"got {list(cores)}")
         if not (np.isfinite(self.core_n_omega) and self.core_n_omega > 0):
-            raise ValueError(f"core_n_omega must be finite and > 0, got {self.core_n_omega!r}")
+            raise ParameterError("core_n_omega", "core_n_omega must be finite and > 0, got "
+                                 f"{self.core_n_omega!r}")
         # the core boundary must stay clear of the graded surface layer and the contact skin
         shell = (1.0 - self.core_radius) * 1.0  # dry shell thickness of a small particle
         if not 0.0 < self.core_radius < 1.0 or shell < 3.0 * self.surface_spacing:
-            raise ValueError(
+            raise ParameterError(
+                "core_radius",
                 f"core_radius must lie in (0, 1) and leave a dry shell of at least 3 surface "
                 f"spacings ({3.0 * self.surface_spacing:.3g}) in a small particle, got "
                 f"{self.core_radius!r}")

@@ -42,7 +42,8 @@ from mpi4py import MPI
 from hydrogel_dolfinx.packing import Packing
 
 __all__ = [
-    "build_packing_mesh", "core_cells", "mesh_statistics", "read_msh", "write_msh",
+    "build_packing_mesh", "core_cells", "mesh_statistics", "particle_cells",
+    "particle_surface", "read_msh", "write_msh",
 ]
 
 MeshData = dolfinx.io.gmsh.MeshData
@@ -94,15 +95,25 @@ def _validate_cores(packing: Packing, cores, surface_spacing: float) -> dict[int
     return cores
 
 
-def core_cells(mesh, cell_tags, packing: Packing, cores: dict[int, float]) -> np.ndarray:
+def particle_cells(mesh_data: MeshData, k: int) -> np.ndarray:
+    """Local cells of particle ``k`` (physical group ``particle_{k}``)."""
+    return mesh_data.cell_tags.find(mesh_data.physical_groups[f"particle_{k}"].tag)
+
+
+def particle_surface(mesh_data: MeshData, k: int) -> np.ndarray:
+    """Local boundary facets of particle ``k`` (physical group ``surface_{k}``)."""
+    return mesh_data.facet_tags.find(mesh_data.physical_groups[f"surface_{k}"].tag)
+
+
+def core_cells(mesh_data: MeshData, packing: Packing, cores: dict[int, float]) -> np.ndarray:
     """Local cells (owned and ghost) inside the cores: all vertices within the core radius
     (exact, as the core circle is a line of the mesh; the relative tolerance covers the
     rounding of the vertices placed on it)."""
-    x = mesh.geometry.x[:, :2]
-    dofs = mesh.geometry.dofmaps[0][:, :3]  # the vertices of the triangles
+    x = mesh_data.mesh.geometry.x[:, :2]
+    dofs = mesh_data.mesh.geometry.dofmaps[0][:, :3]  # the vertices of the triangles
     found = []
     for k, r in cores.items():
-        cells = cell_tags.find(k + 1)
+        cells = particle_cells(mesh_data, k)
         dist = np.linalg.norm(x[dofs[cells]] - packing.centers[k], axis=2)
         found.append(cells[np.all(dist <= r * (1.0 + 1e-9), axis=1)])
     return np.sort(np.concatenate(found)) if found else np.zeros(0, dtype=np.int32)

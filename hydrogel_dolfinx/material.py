@@ -21,6 +21,7 @@ __all__ = [
     "flory_rehner_energy",
     "first_piola",
     "cauchy_stress",
+    "kirchhoff_stress",
     "cellwise_parameters",
 ]
 
@@ -48,9 +49,15 @@ def first_piola(F, n_omega, chi=0.0) -> ufl.core.expr.Expr:
     return ufl.diff(flory_rehner_energy(F, n_omega, chi), F)
 
 
+def kirchhoff_stress(F, n_omega, chi=0.0) -> ufl.core.expr.Expr:
+    """τ = J σ = P Fᵀ (integrated over the dry body it is the Cauchy stress integrated over
+    the current one)."""
+    return first_piola(F, n_omega, chi) * F.T
+
+
 def cauchy_stress(F, n_omega, chi=0.0) -> ufl.core.expr.Expr:
     """σ = J⁻¹ P Fᵀ."""
-    return first_piola(F, n_omega, chi) * F.T / ufl.det(F)
+    return kirchhoff_stress(F, n_omega, chi) / ufl.det(F)
 
 
 def cellwise_parameters(mesh, cell_tags, values: Mapping[int, tuple[float, float]]):

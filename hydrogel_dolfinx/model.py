@@ -3,7 +3,7 @@
 Data flow: :class:`PackingConfig` (validated numbers) → :func:`~packing.bidisperse_grid`
 (sites, species) → :func:`~geometry.build_packing_mesh` (dry disks, one tag per particle) →
 :class:`PackingModel` (displacement ``u`` from the dry mesh, the periodic cell ``box``, the
-energy ``∫ W dX + contact``) → :meth:`PackingModel.equilibrate` / :meth:`PackingModel.measure`.
+energy ``∫ W dX + contact``) → :meth:`PackingModel.equilibrate` / :meth:`PackingModel.observables`.
 
 The parameters (:class:`~hydrogel_dolfinx.config.PackingConfig`) live in a light module of
 their own, so the command line can validate them without importing DOLFINx.
@@ -19,11 +19,17 @@ from scipy.spatial import cKDTree
 from hydrogel_dolfinx.analysis.measure import StateProbe
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.contact.node_pair_item import ContactItem
-from hydrogel_dolfinx.geometry import build_packing_mesh, core_cells, mesh_statistics
+from hydrogel_dolfinx.geometry import (
+    build_packing_mesh,
+    core_cells,
+    mesh_statistics,
+    particle_cells,
+)
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.monolith import osmotic_pressure
 from hydrogel_dolfinx.packing import Packing, bidisperse_grid, check_separated
-from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult, energy_measure
+from hydrogel_dolfinx.solver.domain import JacobianDomain, energy_measure
+from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult
 
 __all__ = ["PackingConfig", "PackingModel"]
 
@@ -72,12 +78,14 @@ class PackingModel:
         dx = energy_measure(mesh, config.degree)
         energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * dx
         self.contact = ContactItem(
-            self.V, self.mesh_data.facet_tags, self.packing.n_particles, law, self.box
+            self.V, self.mesh_data, self.packing.n_particles, law, self.box
         )
+        self.domain = JacobianDomain(self.u)
         self.solver = Equilibrium(
-            self.u, energy, items=[self.contact], atol=config.atol, max_it=40
+            self.u, energy, items=[self.domain, self.contact], atol=config.atol,
+            max_it=config.newton_iterations
         )
-        self.probe = StateProbe(self.u, n_omega, chi, j0, dx=dx)
+        self.probe = StateProbe(self.u, n_omega, chi, j0, dx=dx, domain=self.domain)
         self.law = law
 
     def _materials(self):
@@ -90,8 +98,7 @@ class PackingModel:
         n_omega, j0 = fem.Function(Q, name="n_omega"), fem.Function(Q, name="j0")
         n_omega.x.array[:] = config.n_omega
         j0.x.array[:] = config.j0
-        core = Q.dofmap.list[core_cells(mesh, self.mesh_data.cell_tags, self.packing,
-                                        self.cores), 0]
+        core = Q.dofmap.list[core_cells(self.mesh_data, self.packing, self.cores), 0]
         n_omega.x.array[core] = config.core_n_omega
         j0.x.array[core] = config.core_j0
         self.core_cell_count = int(self.comm.allreduce(int(np.sum(
@@ -104,9 +111,8 @@ class PackingModel:
     def _particle_of_dofs(self) -> np.ndarray:
         """Particle index of each local dof block (particles share no nodes)."""
         owner = np.full(self.X.shape[0], -1, dtype=np.int64)
-        tags = self.mesh_data.cell_tags
         for k in range(self.packing.n_particles):
-            cells = tags.find(k + 1)
+            cells = particle_cells(self.mesh_data, k)
             owner[np.unique(self.V.dofmap.list[cells].ravel())] = k
         return owner
 
@@ -123,6 +129,11 @@ class PackingModel:
         c_new = np.asarray(centers, dtype=float)[self.particle_of_dof]
         u = (self.packing.stretch - 1.0) * (self.X - c_dry) + (c_new - c_dry)
         self.set_state(u.ravel(), box)
+
+    @property
+    def contact_length(self) -> float:
+        """The length scale of the contact law (R): the scale of a safe trial move."""
+        return self.law.R
 
     def contact_disk_radii(self) -> np.ndarray:
         """Radii of the swollen particles plus rc/2: such disks touch where node pairs start
@@ -168,9 +179,9 @@ class PackingModel:
         count."""
         return self.solver.inertia(shift=shift)[0]
 
-    def measure(self) -> dict:
+    def observables(self) -> dict:
         """Network stress, φ, energies and contact statistics of the current state."""
-        m = self.probe.measure()
+        m = self.probe.measurement()
         cell_area = float(np.prod(self.box))
         pressure = m.pressure
         j_mean = self.config.j0 / m.phi
@@ -243,6 +254,6 @@ class PackingModel:
 
         run_dir = Path(run_dir)
         params = json.loads((run_dir / "run.json").read_text())["parameters"]["config"]
-        model = cls(PackingConfig(**params), comm)
+        model = cls(PackingConfig.from_dict(params), comm)
         model.load_state(run_dir / "checkpoint.npz" if state is None else state)
         return model

@@ -91,7 +91,7 @@ def test_two_particle_squeeze_is_symmetric():
         model.deform_affine([0.97, 0.97])
         assert model.equilibrate().converged
     assert model.negative_eigenvalues() == 0
-    row = model.measure()
+    row = model.observables()
     P = row["pressure"]
     assert row["n_contacts"] == 1 and P > 0.5
     assert abs(row["sigma_xx"] - row["sigma_yy"]) < 5e-3 * P

@@ -33,7 +33,7 @@ def test_core_circle_is_a_mesh_line_and_the_outer_circle_the_only_surface():
     assert np.allclose(with_cores["particle_area"], without["particle_area"], rtol=1e-3)
     mesh = data.mesh
     comm = mesh.comm
-    core = core_cells(mesh, data.cell_tags, packing, cores)
+    core = core_cells(data, packing, cores)
     # the interface between core and shell cells lies on the core circles (to round-off):
     # the circle is a line of the mesh and the vertex test classifies every cell exactly
     tdim = mesh.topology.dim
@@ -83,14 +83,14 @@ def test_free_core_shell_particle_is_stress_free_between_its_two_materials():
     model = PackingModel(config, MPI.COMM_WORLD)
     result = model.equilibrate()
     assert result.converged and result.reason > 0
-    m = model.measure()
+    m = model.observables()
     assert m["n_contacts"] == 0
     assert abs(m["pressure"]) < 1e-8 and abs(m["sigma_xy"]) < 1e-8
     mesh, comm = model.mesh, model.comm
     J = ufl.det(ufl.Identity(2) + ufl.grad(model.u))
     Q = fem.functionspace(mesh, ("DG", 0))
     tags = model.mesh_data.cell_tags
-    core = core_cells(mesh, tags, model.packing, model.cores)
+    core = core_cells(model.mesh_data, model.packing, model.cores)
 
     def mean_J(cells):
         w = fem.Function(Q)
@@ -122,11 +122,13 @@ def test_core_options_are_validated_and_round_trip(capsys):
     with pytest.raises(ValueError, match="core_n_omega"):
         PackingConfig(n=2, core_particles=(0,), core_n_omega=0.0)
     with pytest.raises(SystemExit) as exit_:
-        main(["compress", "--n", "2", "--core-shell", "0,9", "--out", "unused"])
+        main(["compress", "--n", "2", "--core-particles", "0,9", "--out", "unused"])
     assert exit_.value.code == 2
-    assert "--core-shell: core_particles" in capsys.readouterr().err
-    # no cores: the parameters of runs saved before core–shell particles existed (resume)
-    assert not any(key.startswith("core") for key in PackingConfig(n=2).as_dict())
+    assert "--core-particles: core_particles must be distinct" in capsys.readouterr().err
+    # runs saved before core–shell particles existed have no core fields: they load with the
+    # defaults, i.e. without cores (resume)
+    old = {k: v for k, v in PackingConfig(n=2).as_dict().items() if not k.startswith("core")}
+    assert PackingConfig.from_dict(old) == PackingConfig(n=2)
     config = PackingConfig(n=2, core_particles=[0, 3], core_radius=0.4)
-    again = PackingConfig(**json.loads(json.dumps(config.as_dict())))
+    again = PackingConfig.from_dict(json.loads(json.dumps(config.as_dict())))
     assert again == config and again.core_particles == (0, 3)

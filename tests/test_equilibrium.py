@@ -14,13 +14,10 @@ from hydrogel_dolfinx.analysis.measure import StateProbe
 from hydrogel_dolfinx.block import distorted_unit_square
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.monolith import free_swelling_ratio
-from hydrogel_dolfinx.solver.minimiser import (
-    DomainError,
-    Equilibrium,
-    FactorisationError,
-    cholesky_solve,
-    cholesky_solver,
-)
+from hydrogel_dolfinx.solver.domain import JacobianDomain
+from hydrogel_dolfinx.solver.items import DomainError
+from hydrogel_dolfinx.solver.linalg import DirectSolver, FactorisationError, cholesky_solve
+from hydrogel_dolfinx.solver.minimiser import Equilibrium
 
 
 def disk_mesh(comm, radius=1.0, h=0.1, center=(0.3, -0.2)):
@@ -52,11 +49,11 @@ def test_free_disk_swells_to_J0_from_dry_mesh(n_omega):
     # centre, so the solve must also handle the translation this implies
     u.interpolate(lambda x: 0.01 * np.vstack([x[0] - 2.0, x[1] + 1.0]))
     X = V.tabulate_dof_coordinates()[:, :2]
-    eq = Equilibrium(u, _energy(u, n_omega))
+    eq = Equilibrium(u, _energy(u, n_omega), items=[JacobianDomain(u)])
     result = eq.solve()
     assert result.converged and result.reason > 0
     j0 = free_swelling_ratio(n_omega)
-    m = StateProbe(u, n_omega, 0.0, j0).measure()
+    m = StateProbe(u, n_omega, 0.0, j0).measurement()
     assert abs(m.mean_J - j0) < 1e-6 * j0
     assert abs(m.pressure) < 1e-8
     # rigid modes are zero modes of the Hessian: with the proximal shift the solve must not
@@ -82,7 +79,7 @@ def test_taylor_residual_and_jacobian_on_distorted_mesh():
     u = fem.Function(V)
     u.interpolate(lambda x: np.vstack([0.8 * x[0] + 0.1 * np.sin(3 * x[1]), 0.9 * x[1]]))
     n_omega = fem.Constant(mesh, 1 / 20)  # constant and chi: the per-cell path is tested below
-    eq = Equilibrium(u, _energy(u, n_omega, 0.2))
+    eq = Equilibrium(u, _energy(u, n_omega, 0.2), items=[JacobianDomain(u)])
     rng = np.random.default_rng(3 + comm.rank)
     du = fem.Function(V)
     du.x.array[:] = rng.uniform(-1, 1, du.x.array.size) * 0.05
@@ -125,14 +122,14 @@ def test_domain_error_instead_of_nan():
     u.interpolate(lambda x: np.vstack([-0.2 * x[0], 0.0 * x[1]]))  # J = 0.8 < 1
     probe = StateProbe(u, 1 / 20, 0.0, free_swelling_ratio(1 / 20))
     with pytest.raises(DomainError, match="J"):
-        probe.measure()
-    eq = Equilibrium(u, _energy(u, 1 / 20))
+        probe.measurement()
+    eq = Equilibrium(u, _energy(u, 1 / 20), items=[JacobianDomain(u)])
     assert eq.energy() == np.inf
     with pytest.raises(DomainError, match="min J"):
         eq.solve()
     u.interpolate(lambda x: np.vstack([-2.0 * x[0], 1.0 * x[1]]))  # inverted: J < 0
     with pytest.raises(DomainError):
-        probe.measure()
+        probe.measurement()
 
 
 @pytest.mark.parallel
@@ -144,7 +141,7 @@ def test_step_never_leaves_domain_near_dry_limit():
     n_omega = 1 / 20
     phi = free_swelling_ratio(n_omega) / 1.02
     m, result = solve_block(n_omega, phi, n=4)
-    assert result.converged and result.min_J > 1.0
+    assert result.converged and m.min_J > 1.0
     assert np.isfinite(m.pressure) and m.pressure > 10.0
 
 
@@ -161,7 +158,7 @@ def test_stretch_ratio_of_homogeneous_deformations():
         c, s = np.cos(0.3), np.sin(0.3)
         G = np.array([[c, -s], [s, c]]) @ F - np.eye(2)
         u.interpolate(lambda x, G=G: G @ x[:2])
-        m = StateProbe(u, 1 / 20, 0.0, j0).measure()
+        m = StateProbe(u, 1 / 20, 0.0, j0).measurement()
         assert m.max_stretch_ratio == pytest.approx(expected, rel=1e-12)
 
 
@@ -175,8 +172,10 @@ def test_inertia_search_ends_when_no_shift_removes_the_negative_pivot(monkeypatc
     stretch = np.sqrt(free_swelling_ratio(1 / 20))
     u.interpolate(lambda x: (stretch - 1.0) * x[:2])
     energy = _energy(u, 1 / 20) - 1e3 * ufl.inner(u, u) * ufl.dx
-    eq = Equilibrium(u, energy, max_it=5)
-    monkeypatch.setattr(Equilibrium, "_add_shift", lambda self, A, shift: A.assemble())
+    eq = Equilibrium(u, energy, items=[JacobianDomain(u)], max_it=5)
+    from hydrogel_dolfinx.solver import linalg
+
+    monkeypatch.setattr(linalg, "add_scaled_diagonal", lambda A, d, s, work=None: A.assemble())
     result = eq.solve()
     assert not result.converged and result.reason < 0
     assert result.iterations <= 1
@@ -201,11 +200,14 @@ def test_factorisation_out_of_work_space_is_rebuilt_or_reported():
     # ICNTL(14) = -95: MUMPS allocates 5 % of its own estimate, so the factorisation runs
     # out of work space (INFOG(1) = -9), as parallel pivoting sometimes does by itself
     A = _laplacian(MPI.COMM_WORLD)
+    starved = DirectSolver(MPI.COMM_WORLD, icntl={14: -95}, attempts=1)
     with pytest.raises(FactorisationError, match="INFOG\\(1\\) = -9"):
-        cholesky_solver(A, icntl={14: -95}, attempts=1)
-    ksp = cholesky_solver(A, icntl={14: -95})
-    assert ksp.getPC().getFactorMatrix().getInertia() == (0, 0, A.getSize()[0])
-    ksp.destroy()
+        starved.factorise(A)
+    starved.destroy()
+    solver = DirectSolver(MPI.COMM_WORLD, icntl={14: -95})
+    solver.factorise(A)
+    assert solver.inertia() == (0, 0, A.getSize()[0])
+    solver.destroy()
     b = A.createVecLeft()
     b.set(1.0)
     x = cholesky_solve(A, b)
@@ -227,14 +229,12 @@ def test_equilibrium_recovers_from_a_factorisation_out_of_work_space():
         V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
         u = fem.Function(V)
         u.interpolate(lambda x: 0.01 * np.vstack([x[0] - 2.0, x[1] + 1.0]))
-        eq = Equilibrium(u, _energy(u, 1 / 20))
-        opts = PETSc.Options(f"{eq.prefix}p1_")
-        if starve:
-            opts["mat_mumps_icntl_14"] = -95
+        eq = Equilibrium(u, _energy(u, 1 / 20), items=[JacobianDomain(u)])
+        if starve:  # this solver's own MUMPS controls: 5 % of the estimated work space
+            eq.linear.controls[14] = -95
         result = eq.solve()
         assert result.converged and result.reason > 0
         if starve:
-            assert opts.getInt("mat_mumps_icntl_14") > 0  # the retry raised it
-            opts.delValue("mat_mumps_icntl_14")
+            assert eq.linear.symbolic > 1  # the starved factor was rebuilt
         states.append(u.x.array.copy())
     assert np.max(np.abs(states[1] - states[0])) < 1e-10

@@ -119,14 +119,14 @@ def test_shear_increment_converges_and_restores_the_state(compressed, monkeypatc
     # the network pressure of measure() is the area average of the element pressures
     area = _cell_areas(model)
     mean = np.sum(area * fields["pressure"].x.array) / area.sum()
-    assert mean == pytest.approx(model.measure()["pressure"], rel=1e-12)
+    assert mean == pytest.approx(model.observables()["pressure"], rel=1e-12)
     # the increment is a real response: O(ε L) in size, not affine
     scale = eps * model.box.max()
     assert 0.1 * scale < np.abs(du).max() < 10 * scale
     assert np.abs(fields["nonaffine"].x.array).max() > 0.01 * scale
     # a failed solve raises, and still leaves the state as found
-    real = model.equilibrate
-    monkeypatch.setattr(model, "equilibrate",
+    real = model.solver.solve
+    monkeypatch.setattr(model.solver, "solve",
                         lambda: dataclasses.replace(real(), converged=False))
     with pytest.raises(RuntimeError, match="did not converge"):
         shear_increment(model, eps)

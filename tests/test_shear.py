@@ -20,7 +20,7 @@ def test_block_shear_modulus_is_one_by_both_routes(phi):
     assert abs(shear_modulus_step(block, 1e-4).mu - 1.0) < 1e-6
     assert abs(shear_modulus_linear(block).mu - 1.0) < 1e-6
     # the state is left as found
-    assert abs(block.measure().shear_stress) < 1e-10
+    assert abs(block.measurement().shear_stress) < 1e-10
 
 
 @pytest.fixture(scope="module")

@@ -29,8 +29,9 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from hydrogel_dolfinx.analysis.shear import PackingStrain
-from hydrogel_dolfinx.material import deformation_gradient, first_piola
+from hydrogel_dolfinx.analysis.shear import PackingStrain, sheared_equilibrium
+from hydrogel_dolfinx.geometry import particle_cells
+from hydrogel_dolfinx.material import deformation_gradient, kirchhoff_stress
 
 __all__ = ["centroid_increments", "local_fields", "particle_centroids", "shear_increment"]
 
@@ -41,24 +42,11 @@ def shear_increment(model, eps: float = 1e-4):
     """δu = u(ε) − u(0): the re-equilibrated response to x → (1+ε) x, y → (1−ε) y.
 
     Returns ``(du, result)`` with ``du`` in the layout of ``model.u.x.array`` (ghosts included,
-    affine part included) and the :class:`~hydrogel_dolfinx.solver.SolveResult`. The unsheared
-    state (u and cell) is restored exactly, also when the solve fails (RuntimeError).
+    affine part included) and the :class:`~hydrogel_dolfinx.solver.minimiser.SolveResult`. The
+    unsheared state (u and cell) is restored exactly, also when the solve fails
+    (RuntimeError); see :func:`~hydrogel_dolfinx.analysis.shear.sheared_equilibrium`.
     """
-    if not eps > 0:
-        raise ValueError(f"eps must be > 0, got {eps}")
-    u0 = model.u.x.array.copy()
-    target = PackingStrain(model)
-    try:
-        target.strain(eps)
-        result = model.equilibrate()
-        if not result.converged:
-            raise RuntimeError(
-                f"sheared state did not converge (SNES reason {result.reason}, residual "
-                f"{result.residual_norm:.3e}); no increment is returned"
-            )
-        du = model.u.x.array - u0
-    finally:
-        target.reset()
+    result, _, du = sheared_equilibrium(PackingStrain(model), eps)
     return du, result
 
 
@@ -77,7 +65,7 @@ class _Forms:
         F = deformation_gradient(model.u)
         J = ufl.det(F)
         n_omega, chi, _ = model.materials
-        tau = first_piola(F, n_omega, chi) * F.T  # J σ
+        tau = kirchhoff_stress(F, n_omega, chi)
         x = ufl.SpatialCoordinate(mesh) + model.u
         adj = ufl.as_matrix([[F[1, 1], -F[0, 1]], [-F[1, 0], F[0, 0]]])  # J F⁻¹
         g = ufl.grad(self.w) * adj  # J ∇_x δu
@@ -92,10 +80,9 @@ class _Forms:
 
     def _particle_function(self, model) -> fem.Function:
         f = fem.Function(self.Q, name="particle")
-        tags = model.mesh_data.cell_tags
         dofs = self.Q.dofmap.list[:, 0]
         for k in range(model.packing.n_particles):
-            f.x.array[dofs[tags.find(k + 1)]] = k
+            f.x.array[dofs[particle_cells(model.mesh_data, k)]] = k
         f.x.scatter_forward()  # ghost cells take the owner's value
         return f
 

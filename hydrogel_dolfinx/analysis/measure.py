@@ -24,8 +24,9 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
-from hydrogel_dolfinx.material import deformation_gradient, first_piola, flory_rehner_energy
-from hydrogel_dolfinx.solver.minimiser import DomainError, jacobian_points
+from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy, kirchhoff_stress
+from hydrogel_dolfinx.solver.domain import JacobianDomain, jacobian_points
+from hydrogel_dolfinx.solver.items import DomainError
 
 __all__ = ["Measurement", "StateProbe"]
 
@@ -55,9 +56,12 @@ class Measurement:
 
 
 class StateProbe:
-    """Compiled forms measuring a state ``u``; ``j0`` is a number or a DG0 function."""
+    """Compiled forms measuring a state ``u``; ``j0`` is a number or a DG0 function.
+    ``domain``: the :class:`~hydrogel_dolfinx.solver.domain.JacobianDomain` of ``u`` whose
+    J > 1 test the measurement needs (one is made if not given)."""
 
-    def __init__(self, u: fem.Function, n_omega, chi, j0, *, dx: ufl.Measure | None = None):
+    def __init__(self, u: fem.Function, n_omega, chi, j0, *, dx: ufl.Measure | None = None,
+                 domain: JacobianDomain | None = None):
         mesh = u.function_space.mesh
         self.comm = mesh.comm
         self.u = u
@@ -65,7 +69,7 @@ class StateProbe:
         dx = dx or ufl.dx(domain=mesh)
         F = deformation_gradient(u)
         J = ufl.det(F)
-        tau = first_piola(F, n_omega, chi) * F.T  # Kirchhoff stress J σ
+        tau = kirchhoff_stress(F, n_omega, chi)
         self._area = fem.form(J * dx)
         self._dry = fem.form(fem.Constant(mesh, 1.0) * dx)
         self._j0 = fem.form(j0 * dx if not isinstance(j0, float | int) else fem.Constant(
@@ -73,7 +77,7 @@ class StateProbe:
         self._tau = [[fem.form(tau[i, j] * dx) for j in range(self.d)] for i in range(self.d)]
         self._energy = fem.form(flory_rehner_energy(F, n_omega, chi) * dx)
         degree = u.function_space.ufl_element().embedded_superdegree
-        self._J_expr = fem.Expression(J, jacobian_points(degree))
+        self.domain = JacobianDomain(u) if domain is None else domain
         self._F_expr = fem.Expression(F, jacobian_points(degree))
         tdim = mesh.topology.dim
         self._cells = np.arange(mesh.topology.index_map(tdim).size_local, dtype=np.int32)
@@ -83,8 +87,8 @@ class StateProbe:
         return float(self.comm.allreduce(fem.assemble_scalar(form), MPI.SUM))
 
     def min_J(self) -> float:
-        values = self._J_expr.eval(self._mesh, self._cells)
-        return float(self.comm.allreduce(values.min() if values.size else np.inf, MPI.MIN))
+        self.domain.update(self.u)  # u may have been edited without the solver's refresh
+        return self.domain.min_J()
 
     def max_stretch_ratio(self) -> float:
         """Largest λ_max/λ_min of F over the monitored points of all cells (global)."""
@@ -95,7 +99,7 @@ class StateProbe:
             local = float((s[:, 0] / s[:, -1]).max())
         return float(self.comm.allreduce(local, MPI.MAX))
 
-    def measure(self) -> Measurement:
+    def measurement(self) -> Measurement:
         """Evaluate at the current ``u``; raises DomainError if J ≤ 1 anywhere."""
         min_J = self.min_J()
         if not min_J > 1.0:

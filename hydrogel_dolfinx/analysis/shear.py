@@ -17,21 +17,23 @@ so that the monolith gives μ = 1 exactly (2D).
 
 Both leave the state as they found it: compression can continue from the unsheared state.
 The object measured needs ``solver`` (an :class:`~hydrogel_dolfinx.solver.Equilibrium`),
-``measure()`` (with ``shear_stress``), ``strain(e)`` and ``reset()``; :class:`PackingStrain`
+``measurement()`` (with ``shear_stress``), ``strain(e)`` and ``reset()``; :class:`PackingStrain`
 adapts a :class:`~hydrogel_dolfinx.model.PackingModel`, :class:`~hydrogel_dolfinx.block.Block`
 has them itself.
 """
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
 from petsc4py import PETSc
 
-from hydrogel_dolfinx.solver.minimiser import cholesky_solve
+from hydrogel_dolfinx.solver.linalg import ZERO_MODE_SHIFT, cholesky_solve
 
-__all__ = ["PackingStrain", "ShearResult", "shear_modulus_linear", "shear_modulus_step"]
+__all__ = ["PackingStrain", "ShearResult", "shear_columns", "shear_modulus_linear",
+           "shear_modulus_step", "sheared_equilibrium"]
 
 
 @dataclass(frozen=True)
@@ -50,8 +52,8 @@ class PackingStrain:
         self.solver = model.solver
         self._u0, self._box0 = model.get_state()
 
-    def measure(self):
-        return self.model.probe.measure()
+    def measurement(self):
+        return self.model.probe.measurement()
 
     def strain(self, e: float) -> None:
         self.model.set_state(self._u0, self._box0)
@@ -62,39 +64,75 @@ class PackingStrain:
         self.model.set_state(self._u0, self._box0)
 
 
-def shear_modulus_step(target, eps: float = 1e-4) -> ShearResult:
-    """μ = Δσ_s/(2ε) after re-equilibrating at strain ε."""
+def sheared_equilibrium(target, eps: float):
+    """Re-equilibrate ``target`` at the axial strain ε and restore it (also on failure).
+
+    Returns ``(result, measurement, du)``: the SolveResult, the Measurement of the sheared
+    equilibrium and its increment ``du = u(ε) − u(0)`` in the layout of ``u.x.array``
+    (ghosts and the affine part included). Raises RuntimeError if the solve does not
+    converge: no sheared state is ever reported from an unconverged solve."""
     if not eps > 0:
         raise ValueError(f"eps must be > 0, got {eps}")
     target.reset()
-    s0 = target.measure().shear_stress
+    u0 = target.solver.u.x.array.copy()
     try:
         target.strain(eps)
         result = target.solver.solve()
         if not result.converged:
             raise RuntimeError(
-                f"sheared state did not converge (SNES reason {result.reason}); "
-                "no modulus is reported"
-            )
-        s1 = target.measure().shear_stress
+                f"sheared state did not converge (SNES reason {result.reason}, residual "
+                f"{result.residual_norm:.3e}); no modulus or increment is reported")
+        measurement = target.measurement()
+        du = target.solver.u.x.array - u0
     finally:
         target.reset()
-    return ShearResult(mu=(s1 - s0) / (2.0 * eps), shear_stress=s0,
+    return result, measurement, du
+
+
+def shear_modulus_step(target, eps: float = 1e-4) -> ShearResult:
+    """μ = Δσ_s/(2ε) after re-equilibrating at strain ε."""
+    target.reset()
+    s0 = target.measurement().shear_stress
+    result, sheared, _ = sheared_equilibrium(target, eps)
+    return ShearResult(mu=(sheared.shear_stress - s0) / (2.0 * eps), shear_stress=s0,
                        iterations=result.iterations)
+
+
+def shear_columns(model, eps: float | None, shear_stress: float) -> dict:
+    """The μ columns of a compression row: ``mu_linear`` and ``mu_step`` (strain ε), on a
+    copy of the state (left unchanged). A failed measurement is NaN, never a number;
+    ``eps=None`` measures nothing."""
+    nan = float("nan")
+    if eps is None:
+        return {"mu_step": nan, "mu_linear": nan, "shear_wall_s": 0.0,
+                "shear_stress": shear_stress}
+    t0 = time.perf_counter()
+    target = PackingStrain(model)
+    try:
+        mu_linear = shear_modulus_linear(target).mu
+    except RuntimeError:  # the factorisation of H failed (FactorisationError)
+        mu_linear = nan
+    try:
+        mu_step = shear_modulus_step(target, eps).mu
+    except RuntimeError:  # the sheared state did not converge (e.g. a rearrangement)
+        mu_step = nan
+    return {"mu_step": mu_step, "mu_linear": mu_linear, "shear_stress": shear_stress,
+            "shear_wall_s": time.perf_counter() - t0}
 
 
 def _residual_copy(solver) -> PETSc.Vec:
     return solver.assemble_residual().copy()
 
 
-def shear_modulus_linear(target, h: float = 1e-6, zero_mode_shift: float = 1e-8) -> ShearResult:
+def shear_modulus_linear(target, h: float = 1e-6,
+                         zero_mode_shift: float = ZERO_MODE_SHIFT) -> ShearResult:
     """μ from one solve with the equilibrium Hessian (see the module docstring)."""
     solver = target.solver
     target.reset()
-    s0 = target.measure().shear_stress
+    s0 = target.measurement().shear_stress
     H = solver.assemble_hessian()
     if zero_mode_shift > 0:  # rattlers and the global translation: keep H invertible
-        solver._add_shift(H, zero_mode_shift)
+        solver.add_mass_shift(H, zero_mode_shift)
     try:
         target.strain(+h)
         r_plus = _residual_copy(solver)
@@ -112,7 +150,7 @@ def shear_modulus_linear(target, h: float = 1e-6, zero_mode_shift: float = 1e-8)
             u.x.array[:n_own] += e * w.array_r
             u.x.scatter_forward()
             solver.refresh()
-            stresses.append(target.measure().shear_stress)
+            stresses.append(target.measurement().shear_stress)
     finally:
         H.destroy()
         target.reset()

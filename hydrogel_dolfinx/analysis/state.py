@@ -22,7 +22,7 @@ and :mod:`~hydrogel_dolfinx.centroids`:
   ``(δu − ε D x) / ε`` at the owned nodes;
 * per particle: area ``A_k = Σ_c A_c`` and mean pressure ``Π_k = Σ_c A_c Π_c / A_k`` over its
   cells ``c`` (current areas), so that ``Σ_k A_k Π_k / Σ_k A_k`` is the network pressure Π of
-  :meth:`PackingModel.measure` exactly;
+  :meth:`PackingModel.observables` exactly;
 * per facet, pressure *mid-facet* vs *near the junctions*: each side's nodes get the
   arclength fraction ``s ∈ [0, 1]`` along that side; nodes with ``1/3 ≤ s ≤ 2/3`` are the
   middle third, the others the outer thirds. ``Π_mid`` (``Π_end``) is the area-weighted mean
@@ -252,7 +252,7 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
     n = model.packing.n_particles
     box = model.box.copy()
     dbox = eps * box * np.array([1.0, -1.0])
-    measurement = model.measure()
+    measurement = model.observables()
     u_local = model.u.x.array.reshape(-1, 2)
     x = contact.X + contact._gather(u_local[contact._blocks])
     c = particle_centroids(model)

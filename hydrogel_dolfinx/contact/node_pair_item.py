@@ -23,16 +23,17 @@ from hydrogel_dolfinx import neighbors
 from hydrogel_dolfinx.contact import node_pair as contact
 from hydrogel_dolfinx.contact import overlap
 from hydrogel_dolfinx.contact.node_pair import ContactLaw
+from hydrogel_dolfinx.geometry import particle_surface
 
 __all__ = ["ContactItem", "surface_nodes"]
 
 
-def surface_nodes(V: fem.FunctionSpace, facet_tags, n_particles: int):
-    """Owned surface dof blocks of V and their particle index (tags k+1 ↔ particle k)."""
+def surface_nodes(V: fem.FunctionSpace, mesh_data, n_particles: int):
+    """Owned surface dof blocks of V and their particle index."""
     n_owned = V.dofmap.index_map.size_local
     blocks, owner = [], []
     for k in range(n_particles):
-        b = fem.locate_dofs_topological(V, 1, facet_tags.find(k + 1))
+        b = fem.locate_dofs_topological(V, 1, particle_surface(mesh_data, k))
         b = b[b < n_owned]
         blocks.append(b)
         owner.append(np.full(b.size, k, dtype=np.int64))
@@ -47,20 +48,20 @@ class ContactItem:
 
     Args:
         V: vector P1/P2 space of the displacement.
-        facet_tags: boundary facets of particle k tagged k + 1.
+        mesh_data: the packing mesh (its ``surface_{k}`` groups are the particles' surfaces).
         n_particles: number of particles.
         law: the pair law (V0, R, a, rc).
         box: periodic cell side lengths (Lx, Ly); change it with :meth:`set_box`.
         skin: neighbour-list skin (default R/2).
     """
 
-    def __init__(self, V, facet_tags, n_particles: int, law: ContactLaw, box, skin=None):
+    def __init__(self, V, mesh_data, n_particles: int, law: ContactLaw, box, skin=None):
         self.law = law
         self.skin = 0.5 * law.R if skin is None else float(skin)
         self.comm = V.mesh.comm
         imap = V.dofmap.index_map
         self._imap = imap
-        self._blocks, owner_local = surface_nodes(V, facet_tags, n_particles)
+        self._blocks, owner_local = surface_nodes(V, mesh_data, n_particles)
         X_local = V.tabulate_dof_coordinates()[self._blocks, :2]
         gblocks = imap.local_to_global(self._blocks).astype(np.int64)
         parts = self.comm.allgather((gblocks, owner_local, X_local))
@@ -74,6 +75,7 @@ class ContactItem:
         self.x = self.X.copy()
         self.nlist = neighbors.allocate(self.x, self.owner, self.box, law.rc, self.skin)
         self.rebuilds = 0
+        self.pattern_version = 0  # changes with the pair set (the Hessian's couplings)
         self.rings = overlap.surface_rings(self.X, self.owner)
         self._penetrating = None
 
@@ -84,7 +86,12 @@ class ContactItem:
 
     def set_box(self, box) -> None:
         self.box = np.array(box, dtype=float)
-        self.nlist = neighbors.update(self.nlist, self.x, self.owner, self.box)
+        self._set_list(neighbors.update(self.nlist, self.x, self.owner, self.box))
+
+    def _set_list(self, nlist: neighbors.NeighborList) -> None:
+        if nlist is not self.nlist and not np.array_equal(nlist.pairs, self.nlist.pairs):
+            self.pattern_version += 1
+        self.nlist = nlist
         self._penetrating = None
 
     def _gather(self, values_local: np.ndarray) -> np.ndarray:
@@ -94,7 +101,8 @@ class ContactItem:
         u_local = u.x.array.reshape(-1, 2)[self._blocks]
         self.x = self.X + self._gather(u_local)
         if neighbors.needs_rebuild(self.nlist, self.x, self.box):
-            self.nlist = neighbors.allocate(self.x, self.owner, self.box, self.law.rc, self.skin)
+            self._set_list(
+                neighbors.allocate(self.x, self.owner, self.box, self.law.rc, self.skin))
             self.rebuilds += 1
         self._penetrating = None
 
@@ -110,6 +118,10 @@ class ContactItem:
         """False if particles interpenetrate: the solver then treats the state as outside the
         domain (infinite energy), like J ≤ 1. Same answer on every rank (all nodes gathered)."""
         return self.penetrating_nodes().size == 0
+
+    def violation(self) -> str:
+        return (f"particles interpenetrate ({self.penetrating_nodes().size} surface nodes "
+                "inside another particle)")
 
     # -- item interface ----------------------------------------------------------------------
     def energy(self) -> float:
