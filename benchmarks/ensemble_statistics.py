@@ -27,9 +27,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hydrogel_dolfinx.analysis.statistics import bin_by_pressure, load_run, tangent_states
 from hydrogel_dolfinx.cli import parse_seeds
 from hydrogel_dolfinx.plots.curves import fraction_label
-from hydrogel_dolfinx.protocols.ensemble import bin_by_pressure, load_run, run_dir, tangent_states
+from hydrogel_dolfinx.protocols.ensemble import run_dir
 
 OUT = Path("benchmarks/output/ensemble_statistics")
 

@@ -44,11 +44,12 @@ from mpi4py import MPI
 from scipy.spatial import Delaunay
 
 from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_linear, shear_modulus_step
+from hydrogel_dolfinx.analysis.statistics import tangent_states
 from hydrogel_dolfinx.cli import parse_seeds
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.monolith import compression_modulus
-from hydrogel_dolfinx.protocols.ensemble import launch, tangent_states
+from hydrogel_dolfinx.protocols.ensemble import launch
 from hydrogel_dolfinx.solver.minimiser import DomainError
 
 OUT = Path("benchmarks/output/fixed_packing")

@@ -35,8 +35,9 @@ import numpy as np
 from mpi4py import MPI
 
 from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_step
+from hydrogel_dolfinx.analysis.statistics import load_run
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols.ensemble import launch, load_run
+from hydrogel_dolfinx.protocols.ensemble import launch
 
 OUT = Path("benchmarks/output/hard_cases")
 N_SIDE = 3

@@ -21,9 +21,9 @@ import numpy as np
 from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.figure import Figure
 
+from hydrogel_dolfinx.analysis.statistics import load_run
 from hydrogel_dolfinx.monolith import free_swelling_ratio, osmotic_pressure
 from hydrogel_dolfinx.plots.curves import fraction_label
-from hydrogel_dolfinx.protocols.ensemble import load_run
 
 MARKERS = {16: "os^", 36: "x+v"}  # per N, for the 1st, 2nd, ... surface spacing of an NΩ
 

@@ -33,7 +33,8 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrogel_dolfinx.protocols.ensemble import launch, load_run
+from hydrogel_dolfinx.analysis.statistics import load_run
+from hydrogel_dolfinx.protocols.ensemble import launch
 
 OUT = Path("benchmarks/output/resolution")
 N_OMEGA = "1/133"

@@ -35,8 +35,9 @@ from pathlib import Path
 
 import numpy as np
 
+from hydrogel_dolfinx.analysis.statistics import load_run, tangent_states
 from hydrogel_dolfinx.cli import parse_seeds
-from hydrogel_dolfinx.protocols.ensemble import launch, load_run, tangent_states
+from hydrogel_dolfinx.protocols.ensemble import launch
 
 RUNS = Path("benchmarks/output/resolution/runs")
 SOURCES = Path("benchmarks/output/fixed_packing/sources")

@@ -37,7 +37,7 @@ from pathlib import Path
 
 import numpy as np
 
-from hydrogel_dolfinx.protocols.ensemble import load_run
+from hydrogel_dolfinx.analysis.statistics import load_run
 
 OUT = Path("benchmarks/output/scaling")
 TARGET = 0.5

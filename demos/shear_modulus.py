@@ -20,10 +20,10 @@ from pathlib import Path
 import numpy as np
 from mpi4py import MPI
 
+from hydrogel_dolfinx.analysis.statistics import bin_by_pressure, load_run, write_binned
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.plots.curves import shear_modulus_figure
 from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
-from hydrogel_dolfinx.protocols.ensemble import bin_by_pressure, load_run, write_binned
 
 CI = bool(os.environ.get("CI"))
 N_SIDE = 2  # 4 particles per run

@@ -301,14 +301,9 @@ def _add_ensemble(subparsers: argparse._SubParsersAction) -> None:
 def _run_ensemble(args: argparse.Namespace) -> int:
     import numpy as np
 
+    from hydrogel_dolfinx.analysis.statistics import bin_by_pressure, load_run, write_binned
     from hydrogel_dolfinx.plots.curves import shear_modulus_figure
-    from hydrogel_dolfinx.protocols.ensemble import (
-        bin_by_pressure,
-        launch_all,
-        load_run,
-        run_dir,
-        write_binned,
-    )
+    from hydrogel_dolfinx.protocols.ensemble import launch_all, run_dir
 
     seeds = parse_seeds(args.seeds)
     texts = [t for t, _ in _parse_list(args.n_omega, "--n-omega")]

@@ -101,7 +101,7 @@ class PackingConfig:
     interior_spacing: float | None = parameter(
         None, "interior element size (default min(0.5, 6h))", "dry length")
     degree: int = parameter(1, "Lagrange degree of u, 1 or 2 (P2 packings stall with the "
-                            "node-pair contact, README Limitations)")
+                            "node-pair contact: a surface element folds)")
     contact_range: float | None = parameter(None, "contact length R / h (default: R = 0.6)")
     contact_strength: float = parameter(1.0, "contact strength V0 / (NkT s²), s the dry "
                                         "surface node spacing")

@@ -317,15 +317,64 @@ def _allreduce(comm: MPI.Comm, a: npt.NDArray, op: MPI.Op) -> npt.NDArray:
     return out
 
 
-def _owned(indices: npt.NDArray[np.int32], size_local: int) -> npt.NDArray[np.bool_]:
-    return indices < size_local
+def _cell_areas(mesh) -> tuple[np.ndarray, np.ndarray]:
+    """Area of every owned cell by quadrature of det of the coordinate map (exact for the
+    curved edges of order 2), and the cells' node coordinates (cells, nodes, 2)."""
+    geometry = mesh.geometry
+    cmap = geometry.cmaps[0]
+    element = basix.create_element(basix.ElementFamily.P, basix.CellType.triangle,
+                                   cmap.degree, basix.LagrangeVariant(cmap.variant))
+    points, weights = basix.make_quadrature(basix.CellType.triangle, max(2 * cmap.degree - 2, 1))
+    dphi = element.tabulate(1, points)[1:3, :, :, 0]  # (2, q, ndofs)
+    n_cells = mesh.topology.index_map(mesh.topology.dim).size_local
+    xc = geometry.x[:, :2][geometry.dofmaps[0][:n_cells]]  # (cells, ndofs, 2)
+    jac = np.einsum("dqa,cai->cqid", dphi, xc)  # J[c, q, i, d] = dx_i / dX_d
+    det = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
+    return np.abs(det) @ weights, xc
+
+
+def _min_quality(xc: np.ndarray) -> float:
+    """Smallest 4√3 A / Σ l² of the straight vertex triangles (the first three nodes)."""
+    if xc.shape[0] == 0:
+        return np.inf
+    v = xc[:, :3, :]
+    e2 = sum(np.sum((v[:, i] - v[:, (i + 1) % 3]) ** 2, axis=1) for i in range(3))
+    lin_area = 0.5 * np.abs(
+        (v[:, 1, 0] - v[:, 0, 0]) * (v[:, 2, 1] - v[:, 0, 1])
+        - (v[:, 2, 0] - v[:, 0, 0]) * (v[:, 1, 1] - v[:, 0, 1])
+    )
+    return float(np.min(4.0 * np.sqrt(3.0) * lin_area / e2))
+
+
+def _surface_spacings(mesh_data: MeshData, n_particles: int):
+    """Per particle: boundary facet count, shortest and longest boundary facet (global)."""
+    mesh = mesh_data.mesh
+    fdim = mesh.topology.dim - 1
+    n_facets_local = mesh.topology.index_map(fdim).size_local
+    x = mesh.geometry.x[:, :2]
+    count = np.zeros(n_particles, dtype=np.int64)
+    h_min = np.full(n_particles, np.inf)
+    h_max = np.full(n_particles, -np.inf)
+    for k in range(n_particles):
+        facets = particle_surface(mesh_data, k)
+        facets = facets[facets < n_facets_local]
+        if facets.size == 0:
+            continue
+        # facets of triangles are intervals: exactly two vertices each
+        verts = mesh.topology.connectivity(fdim, 0).array.reshape(-1, 2)[facets]
+        nodes = dolfinx.mesh.entities_to_geometry(mesh, 0, verts.ravel()).reshape(-1, 2)
+        lengths = np.linalg.norm(x[nodes[:, 0]] - x[nodes[:, 1]], axis=1)
+        count[k], h_min[k], h_max[k] = facets.size, lengths.min(), lengths.max()
+    comm = mesh.comm
+    return (_allreduce(comm, count, MPI.SUM), _allreduce(comm, h_min, MPI.MIN),
+            _allreduce(comm, h_max, MPI.MAX))
 
 
 def mesh_statistics(mesh_data: MeshData, packing: Packing | None = None) -> dict[str, Any]:
     """Global (MPI-reduced) statistics of a packing mesh.
 
     Keys:
-        ``num_particles``: N (largest tag of a 2D physical group).
+        ``num_particles``: N (the physical groups named ``particle_{k}``).
         ``num_cells``, ``num_vertices``, ``num_nodes``: global counts (nodes = geometry nodes,
         equal to vertices for order 1).
         ``surface_nodes``: ``(N,)`` int, number of boundary vertices of each particle (= its
@@ -342,77 +391,25 @@ def mesh_statistics(mesh_data: MeshData, packing: Packing | None = None) -> dict
     comm = mesh.comm
     topology = mesh.topology
     tdim = topology.dim
-    fdim = tdim - 1
-    geometry = mesh.geometry
-    x = geometry.x[:, :2]
-
-    n_particles = max(
-        (int(g.tag) for g in mesh_data.physical_groups.values() if g.dim == tdim), default=0
-    )
-
-    topology.create_connectivity(fdim, 0)
-    topology.create_connectivity(fdim, tdim)
-    topology.create_connectivity(0, tdim)
-    n_cells_local = topology.index_map(tdim).size_local
-    n_facets_local = topology.index_map(fdim).size_local
-
-    # Per-cell area by quadrature of det J of the coordinate map.
-    cmap = geometry.cmaps[0]
-    element = basix.create_element(
-        basix.ElementFamily.P,
-        basix.CellType.triangle,
-        cmap.degree,
-        basix.LagrangeVariant(cmap.variant),
-    )
-    points, weights = basix.make_quadrature(basix.CellType.triangle, max(2 * cmap.degree - 2, 1))
-    dphi = element.tabulate(1, points)[1:3, :, :, 0]  # (2, q, ndofs)
-    dofs = geometry.dofmaps[0][:n_cells_local]
-    xc = x[dofs]  # (cells, ndofs, 2)
-    jac = np.einsum("dqa,cai->cqid", dphi, xc)  # J[c, q, i, d] = dx_i / dX_d
-    det = jac[..., 0, 0] * jac[..., 1, 1] - jac[..., 0, 1] * jac[..., 1, 0]
-    cell_area = np.abs(det) @ weights
-
+    n_particles = sum(1 for name in mesh_data.physical_groups if name.startswith("particle_"))
+    for dim in (tdim - 1, 0):
+        topology.create_connectivity(dim, tdim)
+    topology.create_connectivity(tdim - 1, 0)
+    cell_area, xc = _cell_areas(mesh)
     area = np.zeros(n_particles)
-    cell_tags = mesh_data.cell_tags
-    if cell_tags is not None:
-        mask = _owned(cell_tags.indices, n_cells_local)
-        np.add.at(area, cell_tags.values[mask] - 1, cell_area[cell_tags.indices[mask]])
+    n_cells_local = topology.index_map(tdim).size_local
+    for k in range(n_particles):
+        cells = particle_cells(mesh_data, k)
+        area[k] = cell_area[cells[cells < n_cells_local]].sum()
     area = _allreduce(comm, area, MPI.SUM)
-
-    # Vertex-triangle quality; vertices are the first three nodes of the triangle cmap.
-    v = xc[:, :3, :]
-    e2 = sum(np.sum((v[:, i] - v[:, (i + 1) % 3]) ** 2, axis=1) for i in range(3))
-    lin_area = 0.5 * np.abs(
-        (v[:, 1, 0] - v[:, 0, 0]) * (v[:, 2, 1] - v[:, 0, 1])
-        - (v[:, 2, 0] - v[:, 0, 0]) * (v[:, 1, 1] - v[:, 0, 1])
-    )
-    quality = 4.0 * np.sqrt(3.0) * lin_area / e2
-    min_quality = comm.allreduce(float(np.min(quality)) if quality.size else np.inf, op=MPI.MIN)
-
-    surface_nodes = np.zeros(n_particles, dtype=np.int64)
-    h_min = np.full(n_particles, np.inf)
-    h_max = np.full(n_particles, -np.inf)
-    facet_tags = mesh_data.facet_tags
-    if facet_tags is not None:
-        mask = _owned(facet_tags.indices, n_facets_local)
-        facets = facet_tags.indices[mask]
-        tags = facet_tags.values[mask] - 1
-        # Facets of triangles are intervals: exactly two vertices each.
-        verts = topology.connectivity(fdim, 0).array.reshape(-1, 2)[facets]
-        vnodes = dolfinx.mesh.entities_to_geometry(mesh, 0, verts.ravel()).reshape(-1, 2)
-        lengths = np.linalg.norm(x[vnodes[:, 0]] - x[vnodes[:, 1]], axis=1)
-        np.add.at(surface_nodes, tags, 1)
-        np.minimum.at(h_min, tags, lengths)
-        np.maximum.at(h_max, tags, lengths)
-    surface_nodes = _allreduce(comm, surface_nodes, MPI.SUM)
-    h_min = _allreduce(comm, h_min, MPI.MIN)
-    h_max = _allreduce(comm, h_max, MPI.MAX)
+    min_quality = comm.allreduce(_min_quality(xc), op=MPI.MIN)
+    surface_nodes, h_min, h_max = _surface_spacings(mesh_data, n_particles)
 
     stats: dict[str, Any] = {
         "num_particles": n_particles,
         "num_cells": topology.index_map(tdim).size_global,
         "num_vertices": topology.index_map(0).size_global,
-        "num_nodes": geometry.index_map().size_global,
+        "num_nodes": mesh.geometry.index_map().size_global,
         "surface_nodes": surface_nodes,
         "surface_spacing_min": h_min,
         "surface_spacing_max": h_max,

@@ -29,6 +29,7 @@ from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.monolith import osmotic_pressure
 from hydrogel_dolfinx.packing import Packing, bidisperse_grid, check_separated
 from hydrogel_dolfinx.solver.domain import JacobianDomain, energy_measure
+from hydrogel_dolfinx.solver.linalg import ZERO_MODE_SHIFT
 from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult
 
 __all__ = ["PackingConfig", "PackingModel"]
@@ -173,7 +174,7 @@ class PackingModel:
         self.contact.set_box(self.box)
         return self.solver.solve()
 
-    def negative_eigenvalues(self, shift: float = 1e-8) -> int:
+    def negative_eigenvalues(self, shift: float = ZERO_MODE_SHIFT) -> int:
         """Negative pivots of LDLᵀ of H + shift·M: a tiny mass-weighted shift lifts the
         rigid-body zero modes (rattlers, global translation) so only true instabilities
         count."""

@@ -23,6 +23,8 @@ from dataclasses import dataclass
 import numpy as np
 import numpy.typing as npt
 
+from hydrogel_dolfinx.periodic import minimum_image
+
 __all__ = ["Packing", "bidisperse_grid", "check_separated"]
 
 # Relative round-off allowance in the gap test, so that exactly touching disks (clearance 0)
@@ -137,7 +139,7 @@ def check_separated(
         )
 
     d = c[:, None, :] - c[None, :, :]
-    d -= b * np.round(d / b)
+    d = minimum_image(d, b)
     gap = np.sqrt(np.einsum("ijk,ijk->ij", d, d)) - (r[:, None] + r[None, :])
     iu, ju = np.triu_indices(c.shape[0], k=1)
     if iu.size == 0:

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from hydrogel_dolfinx.protocols.ensemble import bin_by_pressure, tangent_states
+from hydrogel_dolfinx.analysis.statistics import bin_by_pressure, tangent_states
 
 
 def run(n_omega, pressure, mu_step, mu_linear):
@@ -32,7 +32,7 @@ def test_bins_mean_stderr_and_counts():
 def test_binned_table_round_trips_as_plain_numbers(tmp_path):
     import csv
 
-    from hydrogel_dolfinx.protocols.ensemble import write_binned
+    from hydrogel_dolfinx.analysis.statistics import write_binned
 
     b = bin_by_pressure([run(0.05, [0.5, 0.7], [0.2, 0.3], [0.2, 0.3])], np.array([0.0, 1.0]))
     with open(write_binned(tmp_path / "e.csv", b)) as f:

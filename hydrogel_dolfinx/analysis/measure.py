@@ -9,7 +9,7 @@
 The stretch ratio is 1 in free swelling and in any isotropic compression: it measures how far
 the most distorted element is from an isotropic state. Under a high load it grows in a few
 surface elements where a facet ends at a pore, which is where the packing's equilibrium
-branch ends (README, "Limits of the model at high Π").
+branch ends (README, Results, "High pressure").
 
 With uniform material, φ = J0 A_dry / A_gel. ∫ P Fᵀ dX = ∫ J σ dX is the Cauchy stress integrated
 over the current configuration, so σ̄ is the exact area average of σ over the gel.

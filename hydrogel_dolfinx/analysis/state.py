@@ -12,11 +12,11 @@ and :mod:`~hydrogel_dolfinx.centroids`:
   by ε in the properties :attr:`StateAnalysis.slip` / :attr:`StateAnalysis.stretch`), the
   periodic Delaunay strain of the centroids over ε;
 * the stretch between network *vertices*, ``ε_L^v`` (:func:`vertex_stretch`) — the facet
-  strain of MODEL.md, whose network vertices are the triple junctions: each vertex is the
-  mean of the ends of all facets meeting there, so it moves with the third particle too.
-  ``ε_L`` (``stretch``) follows only the end nodes of the facet's own two sides, and misses
-  the third particle pushing into or pulling back from the junction; it is kept as a
-  diagnostic (it does not follow cos 2θ, see the README);
+  strain of the README's model section, whose network vertices are the triple junctions: each
+  vertex is the mean of the ends of all facets meeting there, so it moves with the third
+  particle too. ``ε_L`` (``stretch``) follows only the end nodes of the facet's own two
+  sides, and misses the third particle pushing into or pulling back from the junction; it is
+  kept as a diagnostic (it does not follow cos 2θ, see the README);
 * the DG0 fields (rank-local functions) and, gathered, the current cell triangles, cell
   pressure Π_c and shear strain γ_c, and the non-affine increment per unit strain
   ``(δu − ε D x) / ε`` at the owned nodes;
@@ -284,13 +284,8 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
     strain = delaunay_strain(c, dc, box, eps, tri, img, dbox)
     fields = local_fields(model, du_full, eps, counts)
 
-    # gathered display geometry: vertices are the first three dofs of a Lagrange cell
-    pos = model.positions()
-    cell_particle = particle_q[qdof].astype(np.int64)
-    cell_x = pos[cell_dofs[:, :3]] + display_shift[cell_particle][:, None, :]
-    n_own = model.V.dofmap.index_map.size_local
-    node_particle = model.particle_of_dof[:n_own]
-    nonaffine = fields["nonaffine"].x.array.reshape(-1, 2)[:n_own] / eps
+    display = _display_geometry(model, fields, qdof, particle_q[qdof], cell_dofs, area_c,
+                                display_shift, eps)
     return StateAnalysis(
         eps=float(eps),
         n_omega=float(model.config.n_omega),
@@ -318,16 +313,32 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
         triangles=tri,
         images=img,
         delaunay=strain,
-        cell_x=_gather(comm, cell_x),
-        cell_particle=_gather(comm, cell_particle),
-        cell_area=_gather(comm, area_c),
-        cell_pressure=_gather(comm, fields["pressure"].x.array[qdof]),
-        cell_shear=_gather(comm, fields["shear_strain"].x.array[qdof]),
-        node_x=_gather(comm, pos[:n_own] + display_shift[node_particle]),
-        node_particle=_gather(comm, node_particle.astype(np.int64)),
-        node_nonaffine=_gather(comm, nonaffine),
         fields=fields,
+        **display,
     )
+
+
+def _display_geometry(model, fields, qdof, cell_particle, cell_dofs, area_c, display_shift,
+                      eps) -> dict:
+    """Cells and nodes gathered in the display frame (vertices are the first three dofs of a
+    Lagrange cell), with their pressure, shear strain and non-affine increment per ε."""
+    comm = model.comm
+    pos = model.positions()
+    cell_particle = cell_particle.astype(np.int64)
+    cell_x = pos[cell_dofs[:, :3]] + display_shift[cell_particle][:, None, :]
+    n_own = model.V.dofmap.index_map.size_local
+    node_particle = model.particle_of_dof[:n_own]
+    nonaffine = fields["nonaffine"].x.array.reshape(-1, 2)[:n_own] / eps
+    return {
+        "cell_x": _gather(comm, cell_x),
+        "cell_particle": _gather(comm, cell_particle),
+        "cell_area": _gather(comm, area_c),
+        "cell_pressure": _gather(comm, fields["pressure"].x.array[qdof]),
+        "cell_shear": _gather(comm, fields["shear_strain"].x.array[qdof]),
+        "node_x": _gather(comm, pos[:n_own] + display_shift[node_particle]),
+        "node_particle": _gather(comm, node_particle.astype(np.int64)),
+        "node_nonaffine": _gather(comm, nonaffine),
+    }
 
 
 def pressure_by_facet_count(a: StateAnalysis) -> dict[int, tuple[float, float, int]]:

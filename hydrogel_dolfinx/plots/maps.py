@@ -272,7 +272,7 @@ def slip_map(a: StateAnalysis, path: str | Path, *, arrow_scale: float | None = 
     shift = m_img - mids[fidx]
     bars = ends[fidx] + shift[:, None, :]
     snorm = TwoSlopeNorm(vcenter=0.0, vmin=-1.2, vmax=1.2)
-    # ε_L between network vertices (MODEL.md's definition)
+    # ε_L between network vertices (the facet strain of the README's model section)
     lc = LineCollection(bars, array=a.stretch_vertex[fidx], cmap="RdBu_r", norm=snorm,
                         linewidths=1.5 + 4.0 * np.minimum(np.abs(a.stretch_vertex[fidx]), 1.5),
                         capstyle="butt")
