@@ -30,13 +30,17 @@ demo: venv
 test: test-serial test-parallel
 
 test-serial: venv
-	$(PY) -m pytest -q
+	$(PY) -m pytest -q -p no:randomly
 
 test-parallel: venv
-	$(MPIEXEC) -n $(NP) $(PY) -m pytest -q -m "parallel and not slow" -p no:cacheprovider
+	$(MPIEXEC) -n $(NP) $(PY) -m pytest -q -m "parallel and not slow" -p no:cacheprovider \
+		-p no:randomly
 
+# the heavier checks: full-size demos, longer compressions (serial, then the parallel ones)
 test-slow: venv
-	$(PY) -m pytest -q -m slow
+	$(PY) -m pytest -q -m slow -p no:randomly
+	$(MPIEXEC) -n $(NP) $(PY) -m pytest -q -m "slow and parallel" -p no:cacheprovider \
+		-p no:randomly
 
 lint: venv
 	$(VENV)/bin/ruff check hydrogel_dolfinx tests demos benchmarks meshes

@@ -25,8 +25,8 @@ from mpi4py import MPI
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
-# Parameters: 16 particles, NΩ = 1/133, up to Π ≈ 4 NkT (a shorter run on CI)
-N_SIDE = 4  # particles per side
+# Parameters: 16 particles, NΩ = 1/133, up to Π ≈ 4 NkT (CI: 4 particles to Π ≈ 1)
+N_SIDE = 2 if os.environ.get("CI") else 4  # particles per side (CI: 4 particles)
 SEED = 1
 N_OMEGA = 1 / 133
 TARGET_PRESSURE = 1.0 if os.environ.get("CI") else 4.0

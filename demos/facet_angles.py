@@ -115,7 +115,7 @@ if comm.rank == 0:
                f"NΩ = {fraction_label(n_omega)}")
     pooled(groups, "all")
     if groups:
-        # ε_L as MODEL.md defines it: between the vertices of the facet network
+        # ε_L as the model defines it: between the vertices of the facet network
         figure = facet_angle_figure([g | {"eps_L": g["eps_L_vertex"]} for g in groups],
                                     OUT / "facet_angles.png")
         ends = facet_angle_figure(groups, OUT / "facet_angles_ends.png")

@@ -21,7 +21,8 @@ from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
-__all__ = ["ParameterError", "Spec", "add_options", "check_positive", "from_dict", "option",
+__all__ = ["ParameterError", "Spec", "add_options", "check_positive", "default_text", "from_dict",
+           "option",
            "parameter", "parse_fraction", "specs", "state_differences", "values_from"]
 
 
@@ -108,15 +109,23 @@ def _default(f: dataclasses.Field):
     return f.default_factory()
 
 
+def default_text(f: dataclasses.Field) -> str:
+    """A parameter's default as the help shows it."""
+    spec, default = f.metadata["spec"], _default(f)
+    if spec.shown:
+        return spec.shown
+    if default is None or default == ():
+        return "none"
+    return ",".join(map(str, default)) if isinstance(default, tuple) else str(default)
+
+
 def add_options(parser, cls, skip: tuple[str, ...] = ()) -> None:
     """An option per declared parameter of ``cls``; unset options stay None (the dataclass
     default then applies)."""
     for name, (f, spec) in specs(cls).items():
         if not spec.cli or name in skip:
             continue
-        default = _default(f)
-        shown = spec.shown or ("none" if default is None else (
-            ",".join(map(str, default)) if isinstance(default, tuple) else default))
+        shown = default_text(f)
         unit = f" [{spec.unit}]" if spec.unit else ""
         parser.add_argument(option(name), default=None, metavar=name.upper(),
                             choices=spec.choices,

@@ -93,3 +93,43 @@ def test_monolith_does_not_import_dolfinx(tmp_path):
         "assert not heavy, heavy\n"
     )
     subprocess.run([sys.executable, "-c", code], check=True, capture_output=True)
+
+
+@pytest.mark.parametrize(
+    ("argv", "names"),
+    [
+        (["--step", "-1"], "--step: step must be > 0"),
+        (["--min-step", "0.5"], "--min-step: steps must satisfy"),
+        (["--n", "1"], "--n: n must be an integer >= 2"),
+        (["--n-omega", "abc"], "--n-omega: cannot parse 'abc'"),
+        (["--surface-spacing", "0.3"], "--surface-spacing: mesh too coarse"),
+        (["--n-omega", "1/20", "--target-phi", "4.5"], "--target-phi: target_phi must lie"),
+        (["--core-particles", "0,99"], "--core-particles: core_particles must be distinct"),
+        (["--resolution", "ultra"], "--resolution: invalid choice"),
+    ],
+)
+def test_compress_bad_input_names_the_option(argv, names, tmp_path, capsys):
+    with pytest.raises(SystemExit) as exit_info:
+        main(["compress", *argv, "--out", str(tmp_path / "out")])
+    assert exit_info.value.code == 2
+    err = capsys.readouterr().err
+    assert names in err and "Traceback" not in err
+    assert not (tmp_path / "out").exists()  # nothing written before validation
+
+
+def test_compress_options_come_from_the_parameter_declarations():
+    # every parameter has its option, with the declared default in its help
+    from hydrogel_dolfinx.cli import build_parser
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.parameters import default_text, option, specs
+    from hydrogel_dolfinx.protocols.stepping import CompressionControl
+
+    parser = build_parser()
+    compress = next(a for a in parser._subparsers._group_actions[0].choices.values()
+                    if a.prog.endswith("compress"))
+    options = {o: a for a in compress._actions for o in a.option_strings}
+    for cls in (PackingConfig, CompressionControl):
+        for name, (f, _) in specs(cls).items():
+            action = options[option(name)]
+            assert action.default is None  # unset: the dataclass default applies
+            assert f"(default {default_text(f)})" in action.help.replace("%%", "%"), name

@@ -10,7 +10,16 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+from helpers import (
+    difference_bound,
+    gathered,
+    lowest_eigenvalue_without,
+    remove_modes,
+    rigid_modes,
+    serial_hessian,
+)
 from mpi4py import MPI
+from scipy.spatial import cKDTree
 
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
@@ -107,8 +116,8 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
             if key.endswith("wall_s"):  # timings differ, states must not
                 continue
             assert a[key] == b[key], (key, a[key], b[key])  # bit-identical states
-    # snapshots: the resumed run keeps the ones saved before the kill and adds the later
-    # ones; none is written for a φ passed before it resumed
+    # snapshots: each is the first state at or past its φ, in both runs; the resumed run
+    # keeps the ones saved before the kill and adds the later ones
     import json
 
     def snaps(run):
@@ -118,25 +127,59 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
                 out[f.stem] = json.loads(str(d["row"]))["step"]
         return out
 
-    assert snaps("full") == {"phi_1.100": snaps("full")["phi_1.100"],
-                             "phi_1.300": snaps("full")["phi_1.300"]}
-    assert snaps("cut").items() <= snaps("full").items()
+    for phi in (1.1, 1.3):
+        first = next(int(r["step"]) for r in full if float(r["phi"]) >= phi)
+        assert snaps("full")[f"phi_{phi:.3f}"] == first
+        assert snaps("cut")[f"phi_{phi:.3f}"] == first
 
 
 @pytest.mark.parallel
 def test_parallel_compression_equals_serial(tmp_path_factory):
+    # a fixed step (min = max = step): the path cannot depend on iteration counts, which may
+    # differ by round-off between partitions
     comm = MPI.COMM_WORLD
     base = comm.bcast(str(tmp_path_factory.mktemp("par")) if comm.rank == 0 else None)
-    control = CompressionControl(target_phi=1.08)
+    control = CompressionControl(target_pressure=None, target_phi=1.08, step=0.01,
+                                 min_step=0.01, max_step=0.01, shear_eps=None)
     par = compress(SMALL, control, Path(base) / "par", comm=comm, progress=False)
-    ser = compress(SMALL, control, tmp_path_factory.mktemp("ser") / "run",
-                   comm=MPI.COMM_SELF, progress=False)
+    model = PackingModel.from_run(Path(base) / "par", comm=comm)
+    X, u_par = gathered(model.V, model.u.x.array)
+    checked = None
+    if comm.rank == 0:  # the serial run once, on rank 0
+        ser_dir = Path(base) / "ser"
+        ser = compress(SMALL, control, ser_dir, comm=MPI.COMM_SELF, progress=False)
+        serial = PackingModel.from_run(ser_dir, comm=MPI.COMM_SELF)
+        try:  # a failure must reach every rank, not leave the others waiting
+            checked = _compare_with_serial(par, ser, serial, X, u_par)
+        except AssertionError as err:
+            checked = f"serial comparison failed: {err}"
+    checked = comm.bcast(checked, root=0)
+    assert not isinstance(checked, str), checked
+    ser_last, state = checked
+    # and the serial state is an equilibrium on this partition too: its residual differs only
+    # by the summation order (ε_mach × Σ|nodal terms| × √dofs ≈ 1e-13)
+    model.scatter_state(*state)
+    assert model.solver.assemble_residual().norm() <= ser_last + 1e-12
+
+
+def _compare_with_serial(par, ser, serial, X, u_par):
     assert len(par) == len(ser) >= 3
     for a, b in zip(par, ser, strict=True):
-        for key in ("phi", "pressure", "sigma_xx", "sigma_yy", "energy_elastic",
-                    "energy_contact", "box_length"):
-            assert a[key] == pytest.approx(b[key], rel=1e-8, abs=1e-10), key
-        assert a["n_contacts"] == b["n_contacts"]
+        assert a["box_length"] == b["box_length"]  # the same cells: the same path
+        assert a["n_contacts"] == b["n_contacts"] and a["negative_eigenvalues"] == 0
+    # the final states: each solved to its own residual, so they may differ by a global
+    # translation (a zero mode) and otherwise by at most (‖g₁‖ + ‖g₂‖)/λ, λ the lowest
+    # non-translational eigenvalue of the serial Hessian
+    dist, match = cKDTree(serial.X).query(X)
+    assert dist.max() < 1e-12
+    dofs = (2 * match[:, None] + np.arange(2)).ravel()
+    H = serial_hessian(serial.solver)[dofs][:, dofs]
+    Q = rigid_modes(X, np.zeros(len(X)), rotations=False)
+    bound = difference_bound([par[-1]["residual_norm"], ser[-1]["residual_norm"]],
+                             lowest_eigenvalue_without(H, Q))
+    du = u_par.ravel() - serial.u.x.array.reshape(-1, 2)[match].ravel()
+    assert np.linalg.norm(remove_modes(du, Q)) <= bound
+    return ser[-1]["residual_norm"], (*serial.gather_state(), serial.box)
 
 
 @pytest.mark.parametrize("n_omega, h", [(1 / 20, 0.07), (1 / 133, 0.07), (1 / 754, None)])
@@ -231,3 +274,17 @@ def test_no_shear_compresses_without_measuring_mu(tmp_path, capsys):
     assert len(rows) > 2 and float(rows[-1]["phi"]) >= 1.1
     assert all(np.isnan(float(r["mu_linear"])) and np.isnan(float(r["mu_step"])) for r in rows)
     assert all(float(r["shear_wall_s"]) == 0.0 for r in rows)
+
+
+@pytest.mark.slow
+def test_sixteen_particles_on_the_default_mesh_follow_the_monolith(tmp_path):
+    # the README's claim for every run: Π within about 2 % below the monolith for Π ≥ 0.5
+    # (measured: at most 2.2 % below), and every state a converged minimum
+    config = PackingConfig(n=4, seed=1, n_omega=1 / 133)
+    rows = compress(config, CompressionControl(target_pressure=4.0), tmp_path / "run",
+                    comm=MPI.COMM_SELF, progress=False)
+    assert rows[-1]["pressure"] >= 4.0
+    assert all(r["snes_reason"] > 0 and r["residual_norm"] <= config.atol for r in rows)
+    assert all(r["negative_eigenvalues"] == 0 for r in rows)
+    loaded = [r["pressure"] / r["pressure_monolith"] - 1 for r in rows if r["pressure"] >= 0.5]
+    assert loaded and all(-0.025 < d < 0 for d in loaded)

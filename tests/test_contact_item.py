@@ -4,8 +4,8 @@ import dataclasses
 
 import numpy as np
 import pytest
+from helpers import taylor_rates
 from mpi4py import MPI
-from taylor import taylor_rates
 
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
@@ -101,14 +101,20 @@ def test_two_particle_squeeze_is_symmetric():
     owner = model.particle_of_dof
     spread = [np.ptp(x[owner == k], axis=0) for k in range(2)]
     np.testing.assert_allclose(spread[0], spread[1], rtol=5e-3)
-    # contact forces: Newton's third law between the two particles, and zero net force on
-    # each at equilibrium (the network balances them)
+    # zero net contact force on each particle at equilibrium: the elastic nodal forces of a
+    # free body sum to zero (W is translation invariant), so Σ_k contact = −Σ_k residual,
+    # bounded by √(nodes of k) ‖∇E‖ ≤ √n_k atol; without equilibrium it is O(Π · facet)
     from hydrogel_dolfinx.contact import node_pair as contact
 
     g = model.contact
     grad = contact.gradient(g.law, g.x, g.nlist.pairs, g.box)
-    net = np.array([grad[g.owner == k].sum(axis=0) for k in range(2)])
-    np.testing.assert_allclose(net[0], -net[1], atol=1e-12)
+    residual = model.solver.assemble_residual().norm()
+    for k in range(2):
+        mine = g.owner == k
+        net = np.linalg.norm(grad[mine].sum(axis=0))
+        scale = np.abs(grad[mine]).sum()  # what a net force would be made of
+        assert scale > 1.0
+        assert net <= np.sqrt(model.particle_of_dof.tolist().count(k)) * residual + 1e-12 * scale
 
 
 @pytest.mark.parallel

@@ -1,25 +1,95 @@
-"""Every demo runs (in its short CI form), serially and under mpiexec."""
+"""Every demo runs (in its short CI form), serially and under mpiexec, and the numbers it
+computes hold what the demo claims."""
 
 import os
 import runpy
 from pathlib import Path
 
+import numpy as np
 import pytest
 from mpi4py import MPI
 
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
 
 
+def _check_compress(g: dict) -> None:
+    rows, atol = g["rows"], g["config"].atol
+    assert rows[-1]["pressure"] >= g["TARGET_PRESSURE"]
+    # every row is a converged minimum
+    assert all(r["snes_reason"] > 0 and r["residual_norm"] <= atol for r in rows)
+    assert all(r["negative_eigenvalues"] == 0 for r in rows)
+    # the claim printed: above jamming Π follows the monolith within a few per cent (the
+    # paper's criterion; the 5 % of the four-particle test in test_compression)
+    loaded = [r for r in rows if r["pressure_monolith"] > 0.5]
+    assert loaded and all(abs(r["pressure"] / r["pressure_monolith"] - 1) < 0.05 for r in loaded)
+
+
+def _check_shear_modulus(g: dict) -> None:
+    from hydrogel_dolfinx.analysis.statistics import tangent_states
+
+    for r in g["runs"]:
+        c = r["columns"]
+        tangent = tangent_states(c)
+        assert tangent.any()
+        # a packing of gel with frictionless contacts is softer than the gel itself (Voigt
+        # bound: μ ≤ the gel's μ = 1) and, jammed, stiffer than nothing
+        assert np.all((c["mu_linear"][tangent] > 0) & (c["mu_linear"][tangent] < 1))
+
+
+def _check_local_pressure(g: dict) -> None:
+    n = g["numbers"]
+    # the area average of the particle pressures is the network pressure: an identity
+    assert n["pressure_particles"] == pytest.approx(n["pressure"], rel=1e-10)
+    assert n["n_facets"] > 0 and n["pressure"] > 0
+
+
+def _check_facet_slip(g: dict) -> None:
+    n = g["numbers"]
+    # the area-weighted Delaunay strain is the cell strain, exactly
+    assert n["delaunay_mean_area"] == pytest.approx(1.0, abs=1e-9)
+    assert n["n_fit"] > 0 and np.isfinite(n["slip_A"]) and np.isfinite(n["strain_B"])
+
+
+def _check_facet_angles(g: dict) -> None:
+    assert g["rows"] and not g["missing"]
+    for _, s in g["rows"]:
+        assert s["pressure_particles"] == pytest.approx(s["pressure"], rel=1e-10)
+        assert s["delaunay_mean_area"] == pytest.approx(1.0, abs=1e-9)
+
+
+CHECKS = {"compress.py": _check_compress, "shear_modulus.py": _check_shear_modulus,
+          "local_pressure.py": _check_local_pressure, "facet_slip.py": _check_facet_slip,
+          "facet_angles.py": _check_facet_angles}
+
+
+def _run_demo(name: str, out: str, monkeypatch, ci: bool) -> dict:
+    if ci:
+        monkeypatch.setenv("CI", "1")
+    else:
+        monkeypatch.delenv("CI", raising=False)
+    monkeypatch.setenv("HYDROGEL_DEMO_OUT", os.path.join(out, name))
+    monkeypatch.setattr("sys.argv", [name])
+    return runpy.run_path(str(DEMOS / name), run_name="__main__")
+
+
 @pytest.mark.parallel
-@pytest.mark.parametrize("name", ["compress.py", "shear_modulus.py", "local_pressure.py",
-                                  "facet_slip.py", "facet_angles.py"])
+@pytest.mark.parametrize("name", list(CHECKS))
 def test_demo_runs(name, tmp_path_factory, monkeypatch):
     comm = MPI.COMM_WORLD
     out = comm.bcast(str(tmp_path_factory.mktemp("demo")) if comm.rank == 0 else None)
-    monkeypatch.setenv("CI", "1")
-    monkeypatch.setenv("HYDROGEL_DEMO_OUT", os.path.join(out, name))
-    runpy.run_path(str(DEMOS / name), run_name="__main__")
+    g = _run_demo(name, out, monkeypatch, ci=True)
     comm.barrier()
-    produced = {p.name for p in Path(out, name).rglob("*")}
-    assert "run.json" in produced or any(p.endswith(".png") for p in produced)
-    assert any(p.endswith(".png") for p in produced)
+    if comm.rank == 0:  # the demos report on rank 0
+        CHECKS[name](g)
+        assert any(p.suffix == ".png" for p in Path(out, name).rglob("*"))
+
+
+@pytest.mark.slow
+@pytest.mark.parallel
+@pytest.mark.parametrize("name", ["compress.py", "shear_modulus.py", "local_pressure.py"])
+def test_demo_at_full_size(name, tmp_path_factory, monkeypatch):
+    comm = MPI.COMM_WORLD
+    out = comm.bcast(str(tmp_path_factory.mktemp("demo")) if comm.rank == 0 else None)
+    g = _run_demo(name, out, monkeypatch, ci=False)
+    if comm.rank == 0:
+        CHECKS[name](g)

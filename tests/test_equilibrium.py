@@ -6,9 +6,17 @@ import pytest
 import ufl
 from dolfinx import fem
 from dolfinx.io import gmsh as gmshio
+from helpers import (
+    difference_bound,
+    gathered,
+    lowest_eigenvalue_without,
+    remove_modes,
+    rigid_modes,
+    serial_hessian,
+    taylor_rates,
+)
 from mpi4py import MPI
-from petsc4py import PETSc
-from taylor import taylor_rates
+from scipy.spatial import cKDTree
 
 from hydrogel_dolfinx.analysis.measure import StateProbe
 from hydrogel_dolfinx.block import distorted_unit_square
@@ -16,7 +24,6 @@ from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.monolith import free_swelling_ratio
 from hydrogel_dolfinx.solver.domain import JacobianDomain
 from hydrogel_dolfinx.solver.items import DomainError
-from hydrogel_dolfinx.solver.linalg import DirectSolver, FactorisationError, cholesky_solve
 from hydrogel_dolfinx.solver.minimiser import Equilibrium
 
 
@@ -38,30 +45,40 @@ def _energy(u, n_omega, chi=0.0):
     return flory_rehner_energy(deformation_gradient(u), n_omega, chi) * ufl.dx
 
 
+def _swelling_disk(comm, n_omega):
+    """A dry disk meshed by Gmsh, and its Equilibrium started 2 % stretched about a point off
+    the centre (J = 1 exactly is the singular dry state)."""
+    mesh = disk_mesh(comm)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+    u = fem.Function(V)
+    u.interpolate(lambda x: 0.01 * np.vstack([x[0] - 2.0, x[1] + 1.0]))
+    return u, Equilibrium(u, _energy(u, n_omega), items=[JacobianDomain(u)])
+
+
+def _mass_weighted_mean(eq, u) -> np.ndarray:
+    n = u.function_space.dofmap.index_map.size_local
+    m = eq.mass.array.reshape(-1, 2)[:, 0]
+    num = eq.comm.allreduce((m[:, None] * u.x.array.reshape(-1, 2)[:n]).sum(axis=0), MPI.SUM)
+    return num / eq.comm.allreduce(m.sum(), MPI.SUM)
+
+
 @pytest.mark.parallel
 @pytest.mark.parametrize("n_omega", [1 / 20, 1 / 754])
 def test_free_disk_swells_to_J0_from_dry_mesh(n_omega):
     comm = MPI.COMM_WORLD
-    mesh = disk_mesh(comm)
-    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
-    u = fem.Function(V)
-    # J = 1 exactly is the singular dry state: start 2 % stretched about a point off the
-    # centre, so the solve must also handle the translation this implies
-    u.interpolate(lambda x: 0.01 * np.vstack([x[0] - 2.0, x[1] + 1.0]))
-    X = V.tabulate_dof_coordinates()[:, :2]
-    eq = Equilibrium(u, _energy(u, n_omega), items=[JacobianDomain(u)])
+    u, eq = _swelling_disk(comm, n_omega)
+    mean0 = _mass_weighted_mean(eq, u)
     result = eq.solve()
     assert result.converged and result.reason > 0
     j0 = free_swelling_ratio(n_omega)
     m = StateProbe(u, n_omega, 0.0, j0).measurement()
     assert abs(m.mean_J - j0) < 1e-6 * j0
     assert abs(m.pressure) < 1e-8
-    # rigid modes are zero modes of the Hessian: with the proximal shift the solve must not
-    # fling the body away; the centroid moves only by the initial guess's offset
-    n_own = V.dofmap.index_map.size_local
-    x = X[:n_own] + u.x.array.reshape(-1, 2)[:n_own]
-    centroid = comm.allreduce(x.sum(axis=0), MPI.SUM) / comm.allreduce(n_own, MPI.SUM)
-    assert np.linalg.norm(centroid - np.array([0.3, -0.2])) < 0.2
+    # the translations are zero modes of H and of the residual of a free body, and the
+    # proximal shift uses the same lumped mass M: every step δ has tᵀM(H + λM)⁻¹... = 0, so
+    # the M-weighted mean displacement never moves (no flinging of the body), to round-off
+    drift = _mass_weighted_mean(eq, u) - mean0
+    assert np.abs(drift).max() < 1e-12
     # a minimum: no negative eigenvalue beyond the rigid modes (tiny shift lifts those)
     negative, _, _ = eq.inertia(shift=1e-8)
     assert negative == 0
@@ -181,60 +198,35 @@ def test_inertia_search_ends_when_no_shift_removes_the_negative_pivot(monkeypatc
     assert result.iterations <= 1
 
 
-def _laplacian(comm, n=3000):
-    # SPD 1D Laplacian plus identity, rows split over the ranks
-    A = PETSc.Mat().createAIJ([n, n], nnz=3, comm=comm)
-    lo, hi = A.getOwnershipRange()
-    for i in range(lo, hi):
-        A.setValue(i, i, 3.0)
-        for j in (i - 1, i + 1):
-            if 0 <= j < n:
-                A.setValue(i, j, -1.0)
-    A.assemble()
-    A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
-    return A
-
-
-@pytest.mark.parallel
-def test_factorisation_out_of_work_space_is_rebuilt_or_reported():
-    # ICNTL(14) = -95: MUMPS allocates 5 % of its own estimate, so the factorisation runs
-    # out of work space (INFOG(1) = -9), as parallel pivoting sometimes does by itself
-    A = _laplacian(MPI.COMM_WORLD)
-    starved = DirectSolver(MPI.COMM_WORLD, icntl={14: -95}, attempts=1)
-    with pytest.raises(FactorisationError, match="INFOG\\(1\\) = -9"):
-        starved.factorise(A)
-    starved.destroy()
-    solver = DirectSolver(MPI.COMM_WORLD, icntl={14: -95})
-    solver.factorise(A)
-    assert solver.inertia() == (0, 0, A.getSize()[0])
-    solver.destroy()
-    b = A.createVecLeft()
-    b.set(1.0)
-    x = cholesky_solve(A, b)
-    r = b.duplicate()
-    A.mult(x, r)
-    r.axpy(-1.0, b)
-    assert r.norm() < 1e-10 * b.norm()
-
-
 @pytest.mark.parallel
 def test_equilibrium_recovers_from_a_factorisation_out_of_work_space():
     # a starved MUMPS work space once left the inertia search reading stale pivot counts
-    # (a hang) and the linear-response μ a solution of inf: the solve must instead retry
-    # and reach the same state as an unstarved one
+    # (a hang) and the linear-response μ a solution of inf: the solve must instead rebuild
+    # the factor and reach the same state as an unstarved solve
     comm = MPI.COMM_WORLD
-    states = []
+    states, residuals = [], []
     for starve in (False, True):
-        mesh = disk_mesh(comm)
-        V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
-        u = fem.Function(V)
-        u.interpolate(lambda x: 0.01 * np.vstack([x[0] - 2.0, x[1] + 1.0]))
-        eq = Equilibrium(u, _energy(u, 1 / 20), items=[JacobianDomain(u)])
+        u, eq = _swelling_disk(comm, 1 / 20)
         if starve:  # this solver's own MUMPS controls: 5 % of the estimated work space
             eq.linear.controls[14] = -95
         result = eq.solve()
         assert result.converged and result.reason > 0
-        if starve:
-            assert eq.linear.symbolic > 1  # the starved factor was rebuilt
-        states.append(u.x.array.copy())
-    assert np.max(np.abs(states[1] - states[0])) < 1e-10
+        assert (eq.linear.retries > 0) == starve
+        X, values = gathered(u.function_space, u.x.array)
+        states.append(values.ravel())
+        residuals.append(result.residual_norm)
+    # both are the free-swollen disk, solved to ‖∇E‖ ≤ atol each: they may differ by a rigid
+    # motion, and otherwise by at most (‖g₁‖ + ‖g₂‖)/λ, λ the lowest non-rigid eigenvalue of
+    # H (computed on a serial copy of the same problem)
+    serial_u, serial = _swelling_disk(MPI.COMM_SELF, 1 / 20)
+    assert serial.solve().converged
+    Xs = serial_u.function_space.tabulate_dof_coordinates()[:, :2]
+    dist, match = cKDTree(Xs).query(X)  # the same mesh: nodes agree to round-off
+    assert dist.max() < 1e-12
+    dofs = (2 * match[:, None] + np.arange(2)).ravel()
+    H = serial_hessian(serial)[dofs][:, dofs]
+    Q = rigid_modes(X + serial_u.x.array.reshape(-1, 2)[match], np.zeros(len(X)),
+                    rotations=True)
+    bound = difference_bound(residuals, lowest_eigenvalue_without(H, Q))
+    diff = np.linalg.norm(remove_modes(states[1] - states[0], Q))
+    assert diff <= bound

@@ -93,11 +93,17 @@ def test_free_swollen_centroids_are_the_packing_centres():
 
 
 @pytest.fixture(scope="module")
-def compressed(tmp_path_factory):
+def compressed_run(tmp_path_factory):
+    """A compressed packing, shared as files: each test builds its own model."""
     out = tmp_path_factory.mktemp("fields") / "run"
     compress(CONFIG, CompressionControl(target_phi=1.2, shear_eps=None), out,
              comm=MPI.COMM_SELF, progress=False)
-    return PackingModel.from_run(out, comm=MPI.COMM_SELF)
+    return out
+
+
+@pytest.fixture
+def compressed(compressed_run):
+    return PackingModel.from_run(compressed_run, comm=MPI.COMM_SELF)
 
 
 def _cell_areas(model) -> np.ndarray:

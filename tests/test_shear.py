@@ -24,13 +24,19 @@ def test_block_shear_modulus_is_one_by_both_routes(phi):
 
 
 @pytest.fixture(scope="module")
-def jammed(tmp_path_factory):
-    # the coarse mesh: these tests check the mechanics, not the resolution
+def jammed_run(tmp_path_factory):
+    """A jammed packing on the coarse mesh (these tests check the mechanics, not the
+    resolution); shared as files, each test builds its own model."""
     config = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1)
     out = tmp_path_factory.mktemp("shear") / "run"
     compress(config, CompressionControl(target_pressure=2.0, shear_eps=None), out,
              comm=MPI.COMM_SELF, progress=False)
-    return PackingModel.from_run(out, comm=MPI.COMM_SELF)
+    return out
+
+
+@pytest.fixture
+def jammed(jammed_run):
+    return PackingModel.from_run(jammed_run, comm=MPI.COMM_SELF)
 
 
 def test_packing_routes_agree_and_step_is_linear(jammed):
@@ -39,9 +45,9 @@ def test_packing_routes_agree_and_step_is_linear(jammed):
     assert 0.0 < mu_lin < 1.0  # below the monolith (facet slip), above zero (jammed)
     # the step route differs from the tangent by O(ε) while the response is smooth; 5ε bounds
     # it with margin, 1e-6 is the solver tolerance's share. The cut-off leaves a jump in V''
-    # at rc, so the response is smooth only until the set of pairs within rc changes; in this
-    # packing on the default mesh the difference is 1.2ε for ε ≤ 1e-5 and 24ε at ε = 1e-4,
-    # hence ε ≤ 1e-5 here
+    # at rc, so the response is smooth only until the set of pairs within rc changes: on the
+    # default mesh (h = 0.07) this packing gave 1.2ε for ε ≤ 1e-5 but 24ε at ε = 1e-4, so
+    # only ε ≤ 1e-5 is checked, here on the coarse mesh
     for eps in (1e-6, 1e-5):
         mu = shear_modulus_step(target, eps).mu
         assert abs(mu / mu_lin - 1.0) < 5 * eps + 1e-6, (eps, mu, mu_lin)

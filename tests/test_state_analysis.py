@@ -12,6 +12,7 @@ from mpi4py import MPI
 
 from hydrogel_dolfinx.analysis.state import (
     analyse_state,
+    facet_vertices,
     pressure_by_facet_count,
     summary,
     vertex_stretch,
@@ -88,11 +89,15 @@ def test_vertex_stretch_of_exact_motions(analysed):
     # a rigid translation does not stretch anything
     shift = np.broadcast_to([0.3, -0.2], a.x.shape)
     assert np.abs(vertex_stretch(a.facets, shift, a.box, np.zeros(2), rc)).max() < 1e-14
-    # affine motion of every node and the cell: vertices move affinely, ε_L^v = ε cos 2θ_v
-    # with θ_v the angle of the vertex chord, close to the facet's θ
-    affine = vertex_stretch(a.facets, EPS * a.x * D, a.box, EPS * a.box * D, rc) / EPS
-    assert np.abs(affine).max() <= 1.0 + 1e-9
-    assert np.abs(affine - np.cos(2 * a.theta)).max() < 0.1
+    # affine motion of every node and the cell: the vertices (means of node positions) move
+    # affinely, δV = ε D V, so ε_L^v = ε cos 2θ_v exactly, θ_v the angle of the vertex chord
+    du, dbox = EPS * a.x * D, EPS * a.box * D
+    affine = vertex_stretch(a.facets, du, a.box, dbox, rc) / EPS
+    V, dV = facet_vertices(a.facets, du, a.box, dbox, rc)
+    chord = V[:, 1] - V[:, 0]
+    np.testing.assert_allclose(dV, EPS * V * D, rtol=0, atol=1e-15 * np.abs(a.box).max())
+    theta_v = np.arctan2(chord[:, 1], chord[:, 0])
+    np.testing.assert_allclose(affine, np.cos(2 * theta_v), rtol=0, atol=1e-9)
 
 
 def test_particle_pressures_average_to_the_network_pressure(analysed):

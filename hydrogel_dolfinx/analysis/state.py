@@ -58,8 +58,8 @@ from hydrogel_dolfinx.analysis.fields import (
 )
 from hydrogel_dolfinx.periodic import minimum_image
 
-__all__ = ["StateAnalysis", "analyse_state", "pressure_by_facet_count", "summary",
-           "vertex_stretch"]
+__all__ = ["StateAnalysis", "analyse_state", "facet_vertices", "pressure_by_facet_count",
+           "summary", "vertex_stretch"]
 
 
 @dataclass(eq=False)
@@ -187,9 +187,9 @@ def _facet_pressures(model, x, facets, cell_dofs, area, pressure):
     return mean[0::2], mean[1::2], den[0::2], den[1::2]
 
 
-def vertex_stretch(facets: list[Facet], du, box, dbox, rc: float) -> NDArray[np.float64]:
-    r"""Facet stretch between network vertices, ``ε_L^v = t_v·(δV_b − δV_a) / |V_b − V_a|``,
-    ``t_v = (V_b − V_a) / |V_b − V_a|``.
+def facet_vertices(facets: list[Facet], du, box, dbox, rc: float):
+    r"""The network vertices at the two ends of every facet and their increments,
+    ``(V, δV)`` of shape (facets, 2 ends, 2).
 
     Facet end ``e`` has the point ``p_e`` (``Facet.a``/``b``) and the increment ``δp_e``, the
     mean of its two end nodes' ``du`` (node images move by ``s · dbox``). At a junction end of
@@ -233,11 +233,22 @@ def vertex_stretch(facets: list[Facet], du, box, dbox, rc: float) -> NDArray[np.
                     ds.append(d[cand[best]] + s[best] * dbox)
         return np.mean(ps, axis=0), np.mean(ds, axis=0)
 
-    out = np.empty(nf)
-    for f in range(nf):
-        (va, da), (vb, db) = vertex(2 * f), vertex(2 * f + 1)
-        length = float(np.linalg.norm(vb - va))
-        out[f] = (vb - va) @ (db - da) / length**2 if length > 0 else np.nan
+    ends = [vertex(i) for i in range(2 * nf)]
+    V = np.array([e[0] for e in ends]).reshape(nf, 2, 2)
+    dV = np.array([e[1] for e in ends]).reshape(nf, 2, 2)
+    return V, dV
+
+
+def vertex_stretch(facets: list[Facet], du, box, dbox, rc: float) -> NDArray[np.float64]:
+    r"""Facet stretch between network vertices, ``ε_L^v = t_v·(δV_b − δV_a) / |V_b − V_a|``,
+    ``t_v = (V_b − V_a) / |V_b − V_a|``, with the vertices of :func:`facet_vertices`.
+    Unlike ``eps_L`` of :func:`~hydrogel_dolfinx.analysis.facets.facet_kinematics`, this sees
+    the third particle at a junction advance into the facet or retreat."""
+    V, dV = facet_vertices(facets, du, box, dbox, rc)
+    chord, dchord = V[:, 1] - V[:, 0], dV[:, 1] - dV[:, 0]
+    length2 = np.einsum("fi,fi->f", chord, chord)
+    out = np.full(len(facets), np.nan)
+    np.divide(np.einsum("fi,fi->f", chord, dchord), length2, out=out, where=length2 > 0)
     return out
 
 

@@ -75,6 +75,7 @@ class DirectSolver:
         self._nonzeros = -1.0
         self.symbolic = 0  # analyses done: a diagnostic of the reuse
         self.numeric = 0
+        self.retries = 0  # factors rebuilt with more work space
         self._configure()
 
     def _configure(self) -> None:
@@ -115,6 +116,7 @@ class DirectSolver:
             if info not in _MUMPS_WORKSPACE_ERRORS or attempt == self.attempts - 1:
                 break
             workspace *= 2
+            self.retries += 1
             # PETSc skips every numeric factorisation of a MUMPS instance whose INFOG(1) is
             # negative: only a fresh factor can retry
             self._fresh_factor(A, {**self.controls, 14: workspace})
