@@ -16,35 +16,23 @@ alternative on that same state:
 * **P1 vs P2** on the same mesh, packing and cell: the P1 state interpolated exactly to P2 and
   re-equilibrated; Π and μ (linear response) of both;
 * **graded vs uniform mesh** (interior spacing = surface spacing): quoted from
-  ``benchmarks/resolution.py`` (runs ``h0.10`` and ``uniform_h0.10``, seed 1), if present.
+  ``benchmarks/data/resolution.json`` (runs ``h0.10`` and ``uniform_h0.10``, seed 1), if
+  present (else the figures already stored are kept).
 
     python benchmarks/savings.py [--report-only]
+
+Raw results: ``benchmarks/data/savings.json``; the report is made from it alone.
 """
 
-# isort: off
-import hydrogel_dolfinx  # noqa: F401
+from __future__ import annotations
 
-# isort: on
-import argparse
-import json
-import platform
 import time
-from pathlib import Path
 
+import harness
 import numpy as np
-from dolfinx import fem
-from mpi4py import MPI
-from scipy.spatial import cKDTree
 
-from hydrogel_dolfinx import neighbors
-from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_linear, shear_modulus_step
-from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.contact import node_pair as contact
-from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
-
-OUT = Path("benchmarks/output/savings")
-CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
+NAME = "savings"
+OUT = harness.OUTPUT / NAME
 PRESSURE = 4.0
 REPEATS = 5
 P2_BUDGET = 100  # Newton iterations to relax the P1 state in P2 (P1 → P2 is a small change)
@@ -59,8 +47,11 @@ def _best_time(fn, repeats: int = REPEATS) -> tuple[float, object]:
     return best, value
 
 
-def contact_nodes(model: PackingModel) -> dict:
+def contact_nodes(model) -> dict:
     """One contact evaluation over the surface nodes against one over every node."""
+    from hydrogel_dolfinx import neighbors
+    from hydrogel_dolfinx.contact import node_pair as contact
+
     law, box = model.law, model.box
     X = model.V.tabulate_dof_coordinates()[:, :2]
     x_all = X + model.u.x.array.reshape(-1, 2)
@@ -80,13 +71,16 @@ def contact_nodes(model: PackingModel) -> dict:
     t_all, (e_all, pairs_all, active_all) = _best_time(lambda: evaluate(x_all, owner_all))
     return {"nodes": [int(x_surf.shape[0]), int(x_all.shape[0])],
             "candidate_pairs": [pairs_surf, pairs_all], "active_pairs": [active_surf, active_all],
+            "active_pairs_added": active_all - active_surf,
             "time_s": [t_surf, t_all], "energy": [e_surf, e_all],
             "relative_energy_added": (e_all - e_surf) / e_surf}
 
 
-def neighbour_reuse(model: PackingModel, delta: float = 0.01) -> dict:
+def neighbour_reuse(model, delta: float = 0.01) -> dict:
     """One equilibrium after a compression step, reusing the list (skin R/2) and rebuilding
     it at every evaluation (same skin, so the same step limits)."""
+    from hydrogel_dolfinx import neighbors
+
     u0, box0 = model.get_state()
     out = {}
     for name, always in (("reuse", False), ("rebuild", True)):
@@ -103,7 +97,8 @@ def neighbour_reuse(model: PackingModel, delta: float = 0.01) -> dict:
         finally:
             neighbors.needs_rebuild = check
         if not result.converged:
-            raise RuntimeError(f"neighbour_reuse/{name}: solve not converged ({result.reason})")
+            raise harness.HarnessError(
+                f"neighbour_reuse/{name}: solve not converged ({result.reason})")
         out[name] = {"wall_s": wall, "iterations": result.iterations, "energy": result.energy,
                      "rebuilds": model.contact.rebuilds - rebuilds,
                      "u": model.u.x.array.copy()}
@@ -113,7 +108,13 @@ def neighbour_reuse(model: PackingModel, delta: float = 0.01) -> dict:
     return out
 
 
-def shear_routes(model: PackingModel) -> dict:
+def shear_routes(model) -> dict:
+    from hydrogel_dolfinx.analysis.shear import (
+        PackingStrain,
+        shear_modulus_linear,
+        shear_modulus_step,
+    )
+
     target = PackingStrain(model)
     t_lin, lin = _best_time(lambda: shear_modulus_linear(target), repeats=3)
     t_step, step = _best_time(lambda: shear_modulus_step(target, 1e-4), repeats=1)
@@ -121,9 +122,16 @@ def shear_routes(model: PackingModel) -> dict:
             "relative_difference": abs(lin.mu - step.mu) / abs(step.mu)}
 
 
-def p1_vs_p2(model: PackingModel) -> dict:
+def p1_vs_p2(model) -> dict:
     """The P1 equilibrium interpolated to P2 on the same mesh, then re-equilibrated."""
     import dataclasses
+
+    from dolfinx import fem
+    from mpi4py import MPI
+    from scipy.spatial import cKDTree
+
+    from hydrogel_dolfinx.analysis.shear import PackingStrain, shear_modulus_linear
+    from hydrogel_dolfinx.model import PackingModel
 
     config2 = dataclasses.replace(model.config, degree=2)
     model2 = PackingModel(config2, MPI.COMM_SELF, packing=model.packing)
@@ -133,7 +141,7 @@ def p1_vs_p2(model: PackingModel) -> dict:
     u2_on_1.interpolate(model.u)
     dist, idx = cKDTree(V2_on_1.tabulate_dof_coordinates()[:, :2]).query(model2.X)
     if dist.max() > 1e-10:
-        raise RuntimeError(f"P2 meshes differ (dof offset {dist.max():.3g})")
+        raise harness.HarnessError(f"P2 meshes differ (dof offset {dist.max():.3g})")
     u2 = u2_on_1.x.array.reshape(-1, 2)[idx].ravel()
     model2.set_state(u2, model.box)
     model2.solver.max_it = P2_BUDGET
@@ -145,8 +153,8 @@ def p1_vs_p2(model: PackingModel) -> dict:
            "surface_nodes": [int(model.contact.n_nodes), int(model2.contact.n_nodes)],
            "p2_relax_s": wall2, "p2_relax_iterations": result.iterations,
            "p2_converged": bool(result.converged), "p2_reason": int(result.reason),
-           "p2_residual": result.residual_norm, "p2_min_J": model2.solver.min_J(),
-           "p2_min_J_nodes": model2.solver._min_J_nodes()}
+           "p2_residual": result.residual_norm, "p2_min_J": model2.domain.min_J(),
+           "p2_min_J_nodes": model2.domain.min_J_nodes()}
     if not result.converged:  # reported as it is: no P2 numbers from an unconverged state
         return out
     m1, m2 = model.observables(), model2.observables()
@@ -158,95 +166,95 @@ def p1_vs_p2(model: PackingModel) -> dict:
 
 
 def graded_vs_uniform() -> dict | None:
-    path = Path("benchmarks/output/resolution/resolution.json")
-    if not path.exists():
-        return None
-    runs = json.loads(path.read_text())
+    """The graded and the uniform h = 0.1 compression of seed 1 (``resolution.py``)."""
+    data = harness.read_data("resolution", required=False)
+    runs = (data or {}).get("runs", {})
     graded, uniform = runs.get("h0.10_seed1"), runs.get("uniform_h0.10_seed1")
     if not graded or not uniform:
         return None
     return {"dofs": [graded["dofs"], uniform["dofs"]],
             "wall_s": [graded["wall_s"], uniform["wall_s"]],
             "work": [graded["work"], uniform["work"]],
-            "mu": {p: [graded[p]["mu_step"], uniform[p]["mu_step"]] for p in ("2.0", "6.0")}}
+            "mu": {p: [graded["at"][p]["mu_step"], uniform["at"][p]["mu_step"]]
+                   for p in ("2.0", "6.0")}}
 
 
-def report(results: dict) -> Path:
-    c, n, s, p, g = (results[k] for k in ("contact", "neighbours", "shear", "p2", "uniform"))
-    lines = [
-        f"N = 16, NΩ = 1/133, seed 1, Π ≈ {PRESSURE:g} NkT, h = 0.1 (coarse); machine "
-        f"{platform.node()}. Times are the best of {REPEATS} (one evaluation) or one run "
-        "(solves).", "",
-        "| saving | the package | the alternative | ratio (time) | error of the saving |",
-        "|---|---|---|---|---|",
-        f"| contact over surface nodes | {c['nodes'][0]} nodes, {c['candidate_pairs'][0]} "
-        f"candidate pairs, {c['time_s'][0] * 1e3:.1f} ms | all {c['nodes'][1]} nodes, "
-        f"{c['candidate_pairs'][1]} pairs, {c['time_s'][1] * 1e3:.1f} ms | "
-        f"{c['time_s'][1] / c['time_s'][0]:.1f} | interior nodes would add "
-        f"{c['relative_energy_added']:.2e} of the contact energy "
-        f"({c['active_pairs'][1] - c['active_pairs'][0]} more pairs in range) |",
-        f"| neighbour-list reuse | {n['reuse']['wall_s']:.2f} s, {n['reuse']['iterations']} "
-        f"its, {n['reuse']['rebuilds']} rebuilds | {n['rebuild']['wall_s']:.2f} s, "
-        f"{n['rebuild']['iterations']} its, {n['rebuild']['rebuilds']} rebuilds | "
-        f"{n['rebuild']['wall_s'] / n['reuse']['wall_s']:.2f} | none: same state to "
-        f"{n['max_state_difference']:.1e} |",
-        f"| linear-response μ | {s['time_s'][0]:.2f} s, μ = {s['mu'][0]:.4f} | strain step "
-        f"ε = 1e-4: {s['time_s'][1]:.2f} s, μ = {s['mu'][1]:.4f} | "
-        f"{s['time_s'][1] / s['time_s'][0]:.1f} | {s['relative_difference']:.1e} |",
-    ]
+def run(args) -> None:
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.model import PackingModel
+    from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
+
+    if MPI.COMM_WORLD.size != 1:
+        raise harness.HarnessError("benchmarks/savings.py runs serially")
+    state = harness.output_dir(NAME) / "state"
+    config = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
+    control = CompressionControl(target_pressure=PRESSURE, shear_eps=None)
+    compress(config, control, state, resume=(state / "checkpoint.npz").exists(),
+             comm=MPI.COMM_SELF, progress=False)
+    model = PackingModel.from_run(state, comm=MPI.COMM_SELF)
+    if not model.equilibrate().converged:
+        raise harness.HarnessError("the saved state is not an equilibrium")
+    old = harness.read_data(NAME, required=False) or {}
+    harness.write_data(NAME, {
+        "pressure": PRESSURE, "repeats": REPEATS, "contact": contact_nodes(model),
+        "shear": shear_routes(model), "p2": p1_vs_p2(model),
+        "neighbours": neighbour_reuse(model),
+        "uniform": graded_vs_uniform() or old.get("uniform")})
+
+
+def _p2_row(p: dict) -> list:
     if not p["p2_converged"]:
-        lines.append(
-            f"| P1 | {p['dofs'][0]} dofs | P2: {p['dofs'][1]} dofs; relaxing the P1 state did "
-            f"not converge in {p['p2_relax_iterations']} its ({p['p2_relax_s']:.0f} s): "
-            f"‖∇E‖ = {p['p2_residual']:.2e}, min J at the quadrature points "
-            f"{p['p2_min_J']:.3f}, at the P2 nodes {p['p2_min_J_nodes']:.1e} | — | "
-            + ("no P2 state: an element folds at a P2 node (J → 0 there) |"
-               if p["p2_min_J_nodes"] < 1e-3 else "no P2 state |"))
-    else:
-        lines.append(
-        f"| P1 | {p['dofs'][0]} dofs, μ = {p['mu_linear'][0]:.4f}, Π = {p['pressure'][0]:.4f}, "
-        f"μ in {p['mu_time_s'][0]:.2f} s | P2: {p['dofs'][1]} dofs, μ = {p['mu_linear'][1]:.4f}, "
-        f"Π = {p['pressure'][1]:.4f}, μ in {p['mu_time_s'][1]:.2f} s; relaxing the P1 state "
-        f"took {p['p2_relax_iterations']} its, {p['p2_relax_s']:.1f} s | "
-        f"{p['mu_time_s'][1] / p['mu_time_s'][0]:.1f} (μ) | "
-        f"μ {abs(p['mu_linear'][0] / p['mu_linear'][1] - 1):.1%}, "
-        f"Π {abs(p['pressure'][0] / p['pressure'][1] - 1):.1%} (P1 against P2) |")
+        return ["P1", f"{p['dofs'][0]} dofs",
+                f"P2: {p['dofs'][1]} dofs; relaxing the P1 state did not converge in "
+                f"{p['p2_relax_iterations']} its ({p['p2_relax_s']:.0f} s): ‖∇E‖ = "
+                f"{p['p2_residual']:.2e}, min J at the quadrature points {p['p2_min_J']:.3f}, "
+                f"at the P2 nodes {p['p2_min_J_nodes']:.1e}", "—",
+                "no P2 state: an element folds at a P2 node (J → 0 there)"
+                if p["p2_min_J_nodes"] < 1e-3 else "no P2 state"]
+    mu, P, t = p["mu_linear"], p["pressure"], p["mu_time_s"]
+    return ["P1", f"{p['dofs'][0]} dofs, μ = {mu[0]:.4f}, Π = {P[0]:.4f}, μ in {t[0]:.2f} s",
+            f"P2: {p['dofs'][1]} dofs, μ = {mu[1]:.4f}, Π = {P[1]:.4f}, μ in {t[1]:.2f} s; "
+            f"relaxing the P1 state took {p['p2_relax_iterations']} its, "
+            f"{p['p2_relax_s']:.1f} s", f"{t[1] / t[0]:.1f} (μ)",
+            f"μ {abs(mu[0] / mu[1] - 1):.1%}, Π {abs(P[0] / P[1] - 1):.1%} (P1 against P2)"]
+
+
+def report(args) -> list:
+    data = harness.read_data(NAME)
+    c, n, s, g = (data[k] for k in ("contact", "neighbours", "shear", "uniform"))
+    reuse, rebuild = n["reuse"], n["rebuild"]
+    rows = [["contact over surface nodes",
+             f"{c['nodes'][0]} nodes, {c['candidate_pairs'][0]} candidate pairs, "
+             f"{c['time_s'][0] * 1e3:.1f} ms", f"all {c['nodes'][1]} nodes, "
+             f"{c['candidate_pairs'][1]} pairs, {c['time_s'][1] * 1e3:.1f} ms",
+             f"{c['time_s'][1] / c['time_s'][0]:.1f}",
+             f"interior nodes would add {c['relative_energy_added']:.2e} of the contact energy "
+             f"({c['active_pairs_added']} more pairs in range)"],
+            ["neighbour-list reuse", f"{reuse['wall_s']:.2f} s, {reuse['iterations']} its, "
+             f"{reuse['rebuilds']} rebuilds", f"{rebuild['wall_s']:.2f} s, "
+             f"{rebuild['iterations']} its, {rebuild['rebuilds']} rebuilds",
+             f"{rebuild['wall_s'] / reuse['wall_s']:.2f}",
+             f"none: same state to {n['max_state_difference']:.1e}"],
+            ["linear-response μ", f"{s['time_s'][0]:.2f} s, μ = {s['mu'][0]:.4f}",
+             f"strain step ε = 1e-4: {s['time_s'][1]:.2f} s, μ = {s['mu'][1]:.4f}",
+             f"{s['time_s'][1] / s['time_s'][0]:.1f}", f"{s['relative_difference']:.1e}"],
+            _p2_row(data["p2"])]
     if g is not None:
         dmu = [abs(a / b - 1) for a, b in g["mu"].values()]
-        lines.append(
-            f"| graded mesh | {g['dofs'][0]} dofs, {g['work'][0]:.3g} dof·its | uniform: "
-            f"{g['dofs'][1]} dofs, {g['work'][1]:.3g} dof·its | {g['work'][1] / g['work'][0]:.2f} "
-            f"(work) | μ {dmu[0]:.1%} at Π = 2, {dmu[1]:.1%} at Π = 6 (graded against "
-            "uniform, one compression each) |")
-    OUT.mkdir(parents=True, exist_ok=True)
-    path = OUT / "savings.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
-
-
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--report-only", action="store_true")
-    a = p.parse_args(argv)
-    if MPI.COMM_WORLD.size != 1:
-        raise SystemExit("benchmarks/savings.py runs serially")
-    data = OUT / "savings.json"
-    if not a.report_only:
-        state = OUT / "state"
-        control = CompressionControl(target_pressure=PRESSURE, shear_eps=None)
-        compress(CONFIG, control, state, resume=(state / "checkpoint.npz").exists(),
-                 comm=MPI.COMM_SELF, progress=False)
-        model = PackingModel.from_run(state, comm=MPI.COMM_SELF)
-        if not model.equilibrate().converged:
-            raise RuntimeError("the saved state is not an equilibrium")
-        results = {"contact": contact_nodes(model), "shear": shear_routes(model),
-                   "p2": p1_vs_p2(model), "neighbours": neighbour_reuse(model),
-                   "uniform": graded_vs_uniform()}
-        OUT.mkdir(parents=True, exist_ok=True)
-        data.write_text(json.dumps(results, indent=1, default=float))
-    print(report(json.loads(data.read_text())))
-    return 0
+        rows.append(["graded mesh", f"{g['dofs'][0]} dofs, {g['work'][0]:.3g} dof·its",
+                     f"uniform: {g['dofs'][1]} dofs, {g['work'][1]:.3g} dof·its",
+                     f"{g['work'][1] / g['work'][0]:.2f} (work)",
+                     f"μ {dmu[0]:.1%} at Π = 2, {dmu[1]:.1%} at Π = 6 (graded against "
+                     "uniform, one compression each)"])
+    lines = [f"N = 16, NΩ = 1/133, seed 1, Π ≈ {data['pressure']:g} NkT, h = 0.1 (coarse); "
+             f"machine {data['machine']['node']}. Times are the best of {data['repeats']} (one "
+             "evaluation) or one run (solves).", "",
+             *harness.table(["saving", "the package", "the alternative", "ratio (time)",
+                             "error of the saving"], rows)]
+    return [harness.write_report(OUT / f"{NAME}.md", lines, args.force)]
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(harness.main(__doc__, run, report))

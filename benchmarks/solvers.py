@@ -18,32 +18,38 @@ step ``x → e^−δ x``, δ = 0.01, of every node and the cell; (b) the μ shea
 table gives the wall time to the tolerance (or the residual reached), energy and gradient
 evaluations, and the final energy relative to Newton's. Serial only.
 
-    python benchmarks/solvers.py [--budget 120] [--out benchmarks/output/solvers]
+    python benchmarks/solvers.py [--budget 180] [--report-only]
+
+Raw results: ``benchmarks/data/solvers.json`` (per start and method: the time to each residual
+level, evaluations, final residual, E − E_newton, and the residual history that the figure
+draws; a data set without histories has its table and no figure).
 """
 
-# isort: off
-import hydrogel_dolfinx  # noqa: F401  (loads the DOLFINx wheel's libraries first)
+from __future__ import annotations
 
-# isort: on
-import argparse
-import json
 import math
-import platform
 import time
-from pathlib import Path
+from typing import TYPE_CHECKING
 
+import harness
 import numpy as np
-from mpi4py import MPI
 
-from hydrogel_dolfinx.analysis.shear import PackingStrain
-from hydrogel_dolfinx.config import PackingConfig
-from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
+if TYPE_CHECKING:
+    from hydrogel_dolfinx.model import PackingModel
 
-CONFIG = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
+NAME = "solvers"
+OUT = harness.OUTPUT / NAME
 PRESSURE = 4.0
 DELTA = 0.01
 EPS = 1e-4
+ATOL = 1e-9  # PackingConfig's atol, the level every method aims at
+LEVELS = (1e-3, 1e-5, 1e-7, ATOL)
+
+
+def config():
+    from hydrogel_dolfinx.config import PackingConfig
+
+    return PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
 
 
 class Counted:
@@ -197,8 +203,8 @@ def run_lbfgs(model: PackingModel, budget: float) -> dict:
     return _summary(c, x, atol)
 
 
-def _mass(model: PackingModel) -> np.ndarray:
-    m = model.solver._mass.array.copy()
+def _mass(model) -> np.ndarray:
+    m = model.solver.mass.array.copy()
     m[m == 0] = 1.0
     return m
 
@@ -206,19 +212,37 @@ def _mass(model: PackingModel) -> np.ndarray:
 def _summary(c: Counted, x: np.ndarray, atol: float, extra: dict | None = None) -> dict:
     e = c.energy(x)
     g = np.linalg.norm(c.gradient(x))
-    reached = next((t for t, r in c.history if r <= atol), None)
-    out = {"wall_s": c.elapsed(), "time_to_tol_s": reached, "residual": g, "energy": e,
+    out = {"wall_s": c.elapsed(), "residual": g, "energy": e,
            "energy_evals": c.n_energy, "gradient_evals": c.n_gradient,
-           "history": c.history}
+           "time_to": {f"{v:g}": _time_to(c.history, v) for v in LEVELS},
+           "history": _thin(c.history)}
     out.update(extra or {})
     return out
+
+
+def _thin(history, step: float = 0.01) -> list:
+    """The history for the log–log figure: a point per 1 % of wall time or of residual
+    (thousands of evaluations would make the raw file anything but compact)."""
+    kept = []
+    for t, r in history:
+        if not kept or t > kept[-1][0] * (1 + step) or abs(np.log(r / kept[-1][1])) > step:
+            kept.append((t, r))
+    if history and kept[-1] != history[-1]:
+        kept.append(history[-1])
+    return kept
+
+
+def _time_to(history, level: float):
+    return next((t for t, r in history if r <= level), None)
 
 
 METHODS = {"newton": run_newton, "gd": run_gd, "fire": run_fire, "lbfgs": run_lbfgs}
 
 
-def starts(model: PackingModel):
+def starts(model):
     """(name, function putting the model at that start) for the two cases."""
+    from hydrogel_dolfinx.analysis.shear import PackingStrain
+
     u0, box0 = model.get_state()
 
     def compression():
@@ -233,18 +257,19 @@ def starts(model: PackingModel):
     return [("compression step δ = 0.01", compression), ("shear step ε = 1e-4", shear)]
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--budget", type=float, default=120.0, help="wall seconds per method")
-    p.add_argument("--out", type=Path, default=Path("benchmarks/output/solvers"))
-    a = p.parse_args(argv)
+def run(args) -> None:
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.model import PackingModel
+    from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
+
     if MPI.COMM_WORLD.size != 1:
-        raise SystemExit("benchmarks/solvers.py runs serially (scipy and FIRE act on all dofs)")
-    a.out.mkdir(parents=True, exist_ok=True)
-    state = a.out / "state"
+        raise harness.HarnessError("benchmarks/solvers.py runs serially (scipy and FIRE act "
+                                   "on all dofs)")
+    state = harness.output_dir(NAME) / "state"
     control = CompressionControl(target_pressure=PRESSURE, shear_eps=None)
-    resume = (state / "checkpoint.npz").exists()
-    compress(CONFIG, control, state, resume=resume, comm=MPI.COMM_SELF, progress=False)
+    compress(config(), control, state, resume=(state / "checkpoint.npz").exists(),
+             comm=MPI.COMM_SELF, progress=False)
     model = PackingModel.from_run(state, comm=MPI.COMM_SELF)
     results = {}
     for case, put in starts(model):
@@ -252,50 +277,51 @@ def main(argv=None) -> int:
         for name, method in METHODS.items():
             put()
             print(f"{case}: {name} ...", flush=True)
-            results[case][name] = method(model, a.budget)
-            r = results[case][name]
+            r = results[case][name] = method(model, args.budget)
             print(f"  residual {r['residual']:.3g} in {r['wall_s']:.1f} s, "
                   f"{r['energy_evals']} E / {r['gradient_evals']} ∇E", flush=True)
-    (a.out / "solvers.json").write_text(json.dumps(results, indent=1, default=float))
-    write_report(results, a.out, a.budget)
-    return 0
+        newton = results[case]["newton"]["energy"]
+        for r in results[case].values():
+            r["energy_minus_newton"] = r.pop("energy") - newton
+    harness.write_data(NAME, {"budget_s": args.budget, "pressure": PRESSURE,
+                              "levels": list(LEVELS), "results": results})
 
 
-def _time_to(history, level: float):
-    return next((t for t, r in history if r <= level), None)
-
-
-def write_report(results: dict, out: Path, budget: float) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    atol = CONFIG.atol
-    levels = [1e-3, 1e-5, 1e-7, atol]
-    head = " | ".join(f"t(‖∇E‖ ≤ {v:g}) s" for v in levels)
-    lines = [f"Start: equilibrium of N = 16, NΩ = 1/133, seed 1 at Π ≈ {PRESSURE} NkT; "
-             f"budget {budget:g} s per method; machine {platform.node()}. Times are wall "
-             "seconds until the residual first drops below each level ('—': not within the "
-             "budget); the ratio column is the time to the last level reached by the method "
-             "over Newton's time to the same level.", "",
-             f"| start | method | {head} | ‖∇E‖ reached | energy evals | gradient evals "
-             "| E − E_newton | ratio to newton |",
-             "|---|---|" + "---|" * len(levels) + "---|---|---|---|---|"]
-    fig, axes = plt.subplots(1, len(results), figsize=(5.5 * len(results), 3.8))
-    for ax, (case, by_method) in zip(np.atleast_1d(axes), results.items(), strict=True):
-        ref = by_method["newton"]
-        t_ref = [_time_to(ref["history"], v) for v in levels]
+def report(args) -> list:
+    data = harness.read_data(NAME)
+    levels, results = data["levels"], data["results"]
+    header = ["start", "method", *(f"t(‖∇E‖ ≤ {v:g}) s" for v in levels), "‖∇E‖ reached",
+              "energy evals", "gradient evals", "E − E_newton", "ratio to newton"]
+    rows = []
+    for case, by_method in results.items():
+        t_ref = [by_method["newton"]["time_to"][f"{v:g}"] for v in levels]
         for name, r in by_method.items():
-            times = [_time_to(r["history"], v) for v in levels]
-            cells = " | ".join("—" if t is None else f"{t:.3g}" for t in times)
+            times = [r["time_to"][f"{v:g}"] for v in levels]
             last = max((i for i, t in enumerate(times) if t is not None), default=None)
             ratio = ("—" if last is None or t_ref[last] is None
                      else f"{times[last] / max(t_ref[last], 1e-9):.3g} (at {levels[last]:g})")
-            lines.append(
-                f"| {case} | {name} | {cells} | {r['residual']:.2e} | {r['energy_evals']} | "
-                f"{r['gradient_evals']} | {r['energy'] - ref['energy']:.2e} | {ratio} |")
-            h = np.array(r["history"])
+            rows.append([case, name, *("—" if t is None else f"{t:.3g}" for t in times),
+                         f"{r['residual']:.2e}", r["energy_evals"], r["gradient_evals"],
+                         f"{r['energy_minus_newton']:.2e}", ratio])
+    lines = [f"Start: equilibrium of N = 16, NΩ = 1/133, seed 1 at Π ≈ {data['pressure']} NkT; "
+             f"budget {data['budget_s']:g} s per method; machine {data['machine']['node']}. "
+             "Times are wall seconds until the residual first drops below each level ('—': "
+             "not within the budget); the ratio column is the time to the last level reached "
+             "by the method over Newton's time to the same level.", "",
+             *harness.table(header, rows)]
+    paths = [harness.write_report(OUT / f"{NAME}.md", lines, args.force)]
+    if all("history" in r for by_method in results.values() for r in by_method.values()):
+        paths.append(figure(results, levels[-1]))
+    return paths
+
+
+def figure(results: dict, atol: float):
+    """Residual against wall time, one panel per start."""
+    fig = harness.figure(figsize=(5.5 * len(results), 3.8))
+    for ax, (case, by_method) in zip(np.atleast_1d(fig.subplots(1, len(results))),
+                                     results.items(), strict=True):
+        for name, r in by_method.items():
+            h = np.array(r["history"], dtype=float)
             if h.size:
                 ax.loglog(np.maximum(h[:, 0], 1e-3), h[:, 1], label=name)
         ax.axhline(atol, color="k", lw=0.6, ls=":")
@@ -304,9 +330,12 @@ def write_report(results: dict, out: Path, budget: float) -> None:
         ax.set_ylabel("‖∇E‖₂")
         ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(out / "solvers.png", dpi=110)
-    (out / "solvers.md").write_text("\n".join(lines) + "\n")
+    return harness.save_figure(fig, OUT / f"{NAME}.png")
+
+
+def options(p) -> None:
+    p.add_argument("--budget", type=float, default=180.0, help="wall seconds per method")
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(harness.main(__doc__, run, report, options))
