@@ -12,7 +12,8 @@ MPIEXEC := $(VENV)/bin/mpiexec
 EXTRAS ?= wheel,test
 NP ?= 2
 
-.PHONY: venv demo test test-serial test-parallel test-slow lint benchmarks meshes clean
+.PHONY: venv demo test test-serial test-parallel test-slow lint benchmarks benchmarks-report \
+	meshes clean
 
 $(VENV)/.installed: pyproject.toml
 	@if [ -z "$(PYTHON)" ]; then echo "error: no Python >= 3.12 found (set PYTHON=...)"; exit 1; fi
@@ -41,8 +42,13 @@ test-slow: venv
 lint: venv
 	$(VENV)/bin/ruff check hydrogel_dolfinx tests demos benchmarks meshes
 
+# every benchmark (hours; resumable); fails when one does
 benchmarks: venv
 	$(PY) benchmarks/run_all.py
+
+# every report and RESULTS.md from the committed raw results in benchmarks/data (seconds)
+benchmarks-report: venv
+	$(PY) benchmarks/run_all.py --report-only
 
 meshes: venv
 	$(PY) meshes/generate.py

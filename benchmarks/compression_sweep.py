@@ -6,6 +6,9 @@ continues where it stopped). The summary is written to ``OUT/summary.md`` and
 
     python benchmarks/compression_sweep.py --n 4,6 --n-omega 1/20,1/133,1/754 --seeds 1,2,3 \\
         --target-pressure 10 --out results/sweep --workers 2
+
+A tool over run folders the user makes, not a registered benchmark: it writes into ``--out``,
+never into ``benchmarks/``.
 """
 
 from __future__ import annotations

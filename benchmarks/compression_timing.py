@@ -6,7 +6,10 @@ seconds per step (mean, median, max), seconds per SNES iteration, and seconds pe
 runs that reached their target). A log-log fit of the time per step against the number of
 dofs gives the scaling exponent when two or more N are present.
 
-    python benchmarks/compression_timing.py results/sweep results/sweep36 --out benchmarks/TIMING
+    python benchmarks/compression_timing.py results/sweep results/sweep36 [--out results/TIMING]
+
+A tool over run folders the user made, not a registered benchmark: its table is written
+beside those runs (default ``<first folder>/TIMING.md``), never into ``benchmarks/``.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ import platform
 from collections import defaultdict
 from pathlib import Path
 
+import harness
 import numpy as np
 
 
@@ -48,8 +52,9 @@ def collect(folders: list[Path]) -> list[dict]:
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     p.add_argument("folders", nargs="+", type=Path)
-    p.add_argument("--out", type=Path, default=Path("benchmarks/TIMING"))
+    p.add_argument("--out", type=Path, default=None, help="default: FOLDERS[0]/TIMING")
     a = p.parse_args(argv)
+    out = a.out if a.out is not None else a.folders[0] / "TIMING"
     runs = collect(a.folders)
     by_n = defaultdict(list)
     for r in runs:
@@ -75,9 +80,9 @@ def main(argv=None) -> int:
         fit_x.append(dofs)
         fit_y.append(steps.sum() / its.sum())
     if len(fit_x) >= 2:
-        slope = np.polyfit(np.log(fit_x), np.log(fit_y), 1)[0]
+        slope = harness.fit_exponent(fit_x, fit_y)
         lines.append(f"\ntime per SNES iteration ∝ dofs^{slope:.2f}")
-    a.out.with_suffix(".md").write_text("\n".join(lines) + "\n")
+    out.with_suffix(".md").write_text("\n".join(lines) + "\n")
     print("\n".join(lines))
     return 0
 

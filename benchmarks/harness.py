@@ -12,8 +12,8 @@ measuring anything, and a report can never silently lose what it had:
 * the rules that several reports apply — which μ is a tangent modulus, Richardson
   extrapolation, paired ratios, the exponent of a power law — exist here once.
 
-This module imports only numpy (and matplotlib when a figure is drawn), so ``--report-only``
-needs neither DOLFINx nor PETSc.
+The package's model classes are imported inside the functions that measure, so a report
+(``--report-only``) needs no DOLFINx model and runs in seconds.
 """
 
 from __future__ import annotations
@@ -158,8 +158,9 @@ def write_report(path: Path, lines: Sequence[str], force: bool = False) -> Path:
         lost = [h for h in old_heads if h not in new_heads]
         if new_rows < old_rows or lost:
             what = f"{new_rows} table rows instead of {old_rows}" if new_rows < old_rows else ""
+            more = f" and {len(lost) - 3} more" if len(lost) > 3 else ""
             what += ("; " if what and lost else "") + (
-                f"sections lost: {', '.join(lost)}" if lost else "")
+                f"{len(lost)} sections lost: {', '.join(lost[:3])}{more}" if lost else "")
             raise HarnessError(f"refusing to overwrite {relative(path)}: the new report has "
                                f"{what}. Pass --force to accept it.")
     path.parent.mkdir(parents=True, exist_ok=True)

@@ -10,6 +10,9 @@ in the right panel.
 
     python benchmarks/pressure_phi_runs.py results/sweep16 results/ens36 results/coarse20 \\
         --seeds 1,2,3 --out docs/pressure_phi_runs.png
+
+A tool over run folders the user made (it draws the README's figure), not a registered
+benchmark.
 """
 
 from __future__ import annotations

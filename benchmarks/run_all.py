@@ -1,79 +1,149 @@
-"""Run every benchmark (each resumes or skips finished runs) and write ``benchmarks/RESULTS.md``.
+"""Run every registered benchmark, then write ``benchmarks/RESULTS.md`` from their reports.
 
-    python benchmarks/run_all.py              # run what is missing, then write the report
-    python benchmarks/run_all.py --report-only
+    python benchmarks/run_all.py                  # measure what is missing (resumable), report
+    python benchmarks/run_all.py --report-only    # every report from benchmarks/data alone
+    python benchmarks/run_all.py --only savings,hard_cases
 
-Sections: solvers side by side (``solvers.py``), resolution and contact parameters
-(``resolution.py``), the discretisation error at a fixed packing (``fixed_packing.py``),
-the mesh's error of the ensemble μ(Π) (``resolution_ensemble.py``), the discretisation error
-at a fixed contact law, which sets the resolution presets (``fixed_range.py``), what each
-saving buys (``savings.py``), scaling in N and ranks (``scaling.py``), hard cases
-(``hard_cases.py``).
-Each script also runs on its own and writes its part under ``benchmarks/output/<name>/``.
+Each benchmark is its own script (``benchmarks/<name>.py``, also run on its own): ``run``
+stores its compact raw results in ``benchmarks/data/<name>.json`` (committed) and ``report``
+makes ``benchmarks/output/<name>/`` from that file alone. Every script runs as a child
+process; one that fails (non-zero exit) is listed at the end and the runner exits 1 without
+rewriting RESULTS.md, so a failing benchmark never passes silently.
+
+A benchmark whose earlier report survives only in ``benchmarks/archive/`` (measured by an
+earlier version, raw results not kept) has no data file until it is measured again: with
+``--report-only`` it is skipped and RESULTS.md links its archive. For any other benchmark a
+missing data file is a failure.
+
+Not registered, because they report on run folders the user makes (``results/...``), not on
+runs of their own: ``compression_sweep.py`` (sweeps over N, NΩ and seeds),
+``compression_timing.py`` (time per step of such runs) and ``pressure_phi_runs.py`` (the
+README's Π(φ) figure).
 """
 
 from __future__ import annotations
 
 import argparse
-import os
-import platform
 import subprocess
 import sys
-import time
-from pathlib import Path
+from dataclasses import dataclass
 
-HERE = Path(__file__).resolve().parent
-PARTS = [  # (title, script, table, figures)
-    ("Solvers side by side", "solvers", "solvers.md", ["solvers.png"]),
-    ("Resolution and contact parameters", "resolution", "resolution.md", ["resolution.png"]),
-    ("Discretisation error at a fixed packing", "fixed_packing", "fixed_packing.md",
-     ["fixed_packing.png"]),
-    ("Ensemble μ(Π) against the mesh", "resolution_ensemble", "resolution_ensemble.md",
-     ["resolution_ensemble.png"]),
-    ("Discretisation error at a fixed contact law (sets the presets)", "fixed_range",
-     "fixed_range.md", ["fixed_range.png"]),
-    ("What each saving buys", "savings", "savings.md", []),
-    ("Scaling with N and MPI ranks", "scaling", "scaling.md", ["scaling.png"]),
-    ("Hard cases", "hard_cases", "hard_cases.md", ["core_shell_free.png", "core_shell_last.png"]),
-]
+import harness
 
 
-def machine() -> str:
-    try:
-        cpu = next(line.split(":", 1)[1].strip() for line in open("/proc/cpuinfo")
-                   if line.startswith("model name"))
-    except (OSError, StopIteration):
-        cpu = platform.processor() or platform.machine()
-    return f"{platform.node()}, {cpu}, {os.cpu_count()} cores, Python {platform.python_version()}"
+@dataclass(frozen=True)
+class Benchmark:
+    name: str  # the script benchmarks/<name>.py, its data file and output folder
+    title: str
+    reports: tuple[str, ...]  # markdown under output/<name>/, in RESULTS.md in this order
+    figures: tuple[str, ...] = ()
+    archived: tuple[str, ...] = ()  # files under archive/: an earlier version's report
+
+    def has_data(self) -> bool:
+        return harness.data_path(self.name).exists()
+
+
+# in the order they run: savings quotes resolution's data, resolution_ensemble reuses the
+# runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots
+BENCHMARKS = (
+    Benchmark("solvers", "Solvers side by side", ("solvers.md",), ("solvers.png",)),
+    Benchmark("resolution", "Resolution and contact parameters", ("resolution.md",),
+              ("resolution.png",), ("resolution.md", "resolution.png")),
+    Benchmark("fixed_packing", "Discretisation error at a fixed packing", ("fixed_packing.md",),
+              ("fixed_packing.png",), ("fixed_packing.md", "fixed_packing.png")),
+    Benchmark("resolution_ensemble", "Ensemble μ(Π) against the mesh",
+              ("resolution_ensemble.md",), ("resolution_ensemble.png",),
+              ("resolution_ensemble.md", "resolution_ensemble.png")),
+    Benchmark("fixed_range", "Discretisation error at a fixed contact law (sets the presets)",
+              ("fixed_range.md",), ("fixed_range.png",), ("fixed_range.md", "fixed_range.png")),
+    Benchmark("savings", "What each saving buys", ("savings.md",)),
+    Benchmark("scaling", "Scaling with N and MPI ranks", ("scaling.md",), ("scaling.png",),
+              ("scaling.md", "scaling.png")),
+    Benchmark("hard_cases", "Hard cases", ("hard_cases.md",),
+              ("core_shell_free.png", "core_shell_last.png")),
+    Benchmark("ensemble_statistics", "Ensemble statistics, N = 36", ("ensemble_N36.md",), (),
+              ("ensemble_N36.md",)),
+    Benchmark("facet_statistics", "Facet kinematics and local pressure",
+              ("facet_statistics.md",), (), ("facet_statistics.md", "facet_statistics.csv")),
+)
+# archived reports of runs made outside the harness (tools over the user's run folders)
+OTHER_ARCHIVES = (
+    ("Compression runs: measured results", "RESULTS_compression.md"),
+    ("Time per compression step", "TIMING.md"),
+    ("Time per compression step, without μ", "TIMING_no_shear.md"),
+)
+HEADER = ("Generated by `python benchmarks/run_all.py` from the raw results in "
+          "`benchmarks/data/` (`--report-only` regenerates every section from them alone); "
+          "each section names the machine it was measured on. Numbers are measured, never "
+          "edited by hand. Runs sharing the two cores with other jobs are slower in absolute "
+          "terms; ratios within one table were measured under the same load.")
+
+
+def run_one(b: Benchmark, report_only: bool, force: bool) -> str | None:
+    """Run one benchmark's script; the reason it failed, or None."""
+    cmd = [sys.executable, str(harness.HERE / f"{b.name}.py")]
+    cmd += ["--report-only"] if report_only else []
+    cmd += ["--force"] if force else []
+    print(f"== {b.name}{' (report only)' if report_only else ''}", flush=True)
+    rc = subprocess.run(cmd, cwd=harness.ROOT).returncode
+    return None if rc == 0 else f"{b.name}: `{' '.join(cmd[1:])}` exited {rc}"
+
+
+def results_lines(benchmarks) -> list[str]:
+    """RESULTS.md: every benchmark with data, its reports and figures; then the archives."""
+    lines = ["# Benchmarks", "", HEADER, ""]
+    for b in benchmarks:
+        if not b.has_data():
+            continue
+        lines += [f"## {b.title}", ""]
+        for report in b.reports:
+            lines += [(harness.OUTPUT / b.name / report).read_text().rstrip(), ""]
+        lines += [f"![{b.title}: {f}](output/{b.name}/{f})\n" for f in b.figures
+                  if (harness.OUTPUT / b.name / f).exists()]
+    lines += ["## Archived reports", "",
+              "Measured by earlier versions whose raw results were not kept, so they cannot "
+              "be regenerated; each says on its first line which command measures it anew.", ""]
+    for b in benchmarks:
+        if b.archived:
+            links = ", ".join(f"[{f}](archive/{f})" for f in b.archived)
+            lines.append(f"- {b.title} (`python benchmarks/{b.name}.py`): {links}")
+    lines += [f"- {title}: [{f}](archive/{f})" for title, f in OTHER_ARCHIVES]
+    return lines
 
 
 def main(argv=None) -> int:
     p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    p.add_argument("--report-only", action="store_true")
+    p.add_argument("--report-only", action="store_true",
+                   help="regenerate every report from benchmarks/data (measure nothing)")
+    p.add_argument("--force", action="store_true",
+                   help="let reports (and RESULTS.md) lose rows or sections")
+    p.add_argument("--only", default="", help="comma list of benchmarks (default: all)")
     a = p.parse_args(argv)
-    for _, script, _, _ in PARTS:
-        cmd = [sys.executable, str(HERE / f"{script}.py")]
-        if a.report_only and script != "solvers":
-            cmd.append("--report-only")
-        if a.report_only and script == "solvers":
-            continue  # its report is written with its runs
-        subprocess.run(cmd, check=False, cwd=HERE.parent)
-    lines = ["# Benchmarks", "",
-             f"Generated by `python benchmarks/run_all.py` on {time.strftime('%Y-%m-%d')}; "
-             f"machine: {machine()}. Numbers are measured, never edited by hand; rerun to "
-             "refresh. Runs sharing the two cores with other jobs are slower in absolute "
-             "terms; ratios within one table were measured under the same load.", ""]
-    for title, script, table, figures in PARTS:
-        part = HERE / "output" / script
-        lines += [f"## {title}", ""]
-        if (part / table).exists():
-            lines += [(part / table).read_text().rstrip(), ""]
-        else:
-            lines += [f"(not run yet: `python benchmarks/{script}.py`)", ""]
-        lines += [f"![{title}: {figure}](output/{script}/{figure})\n"
-                  for figure in figures if (part / figure).exists()]
-    (HERE / "RESULTS.md").write_text("\n".join(lines))
-    print(HERE / "RESULTS.md")
+    names = [n for n in a.only.split(",") if n]
+    unknown = sorted(set(names) - {b.name for b in BENCHMARKS})
+    if unknown:
+        p.error(f"--only: unknown {unknown}; choose from {[b.name for b in BENCHMARKS]}")
+    failures = []
+    for b in BENCHMARKS:
+        if names and b.name not in names:
+            continue
+        if a.report_only and b.archived and not b.has_data():
+            print(f"== {b.name}: no data yet (earlier report archived), skipped", flush=True)
+            continue
+        failure = run_one(b, a.report_only, a.force)
+        if failure:
+            failures.append(failure)
+    if failures:
+        print("\nFAILED (RESULTS.md left as it was):\n  " + "\n  ".join(failures),
+              file=sys.stderr)
+        return 1
+    try:
+        path = harness.write_report(harness.HERE / "RESULTS.md", results_lines(BENCHMARKS),
+                                    a.force)
+    except harness.HarnessError as err:
+        print(f"error: {err}", file=sys.stderr)
+        return 1
+    print(harness.relative(path))
     return 0
 
 

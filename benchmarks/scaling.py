@@ -18,16 +18,17 @@ one μ figure measured the same way at every N (and the per-μ exponent fitted o
 
     python benchmarks/scaling.py [--sizes 4,6,8,12,16] [--ranks 1,2] [--budget S]
                                  [--report-only] [--mu-at-checkpoint]
+
+Raw results: ``benchmarks/data/scaling.json`` (per run: status, dofs, peak memory, the
+per-state columns the figures are computed from, and the μ timing on its last state);
+the report is made from it alone.
 """
 
-# isort: off
-import hydrogel_dolfinx  # noqa: F401
+from __future__ import annotations
 
-# isort: on
 import argparse
 import json
 import os
-import platform
 import resource
 import signal
 import subprocess
@@ -35,13 +36,14 @@ import sys
 import time
 from pathlib import Path
 
+import harness
 import numpy as np
 
-from hydrogel_dolfinx.analysis.statistics import load_run
-
-OUT = Path("benchmarks/output/scaling")
+NAME = "scaling"
+OUT = harness.OUTPUT / NAME
 TARGET = 0.5
 N_OMEGA = "1/133"
+COLUMNS = ("wall_s", "snes_iterations", "shear_wall_s", "phi", "pressure")
 
 
 def run_one(n: int, ranks: int, budget: float | None = None) -> Path:
@@ -106,7 +108,7 @@ def time_mu_at_checkpoint(path: Path) -> None:
     model = PackingModel.from_run(path, comm=comm)
     result = model.equilibrate()
     if not result.converged:
-        raise RuntimeError(f"{path}: the saved state is not an equilibrium")
+        raise harness.HarnessError(f"{path}: the saved state is not an equilibrium")
     setup = time.perf_counter() - t0
     t0 = time.perf_counter()
     linear = shear_modulus_linear(PackingStrain(model)).mu
@@ -124,240 +126,269 @@ def time_mu_at_checkpoint(path: Path) -> None:
         (path / "mu_timing.json").write_text(json.dumps(record, indent=1))
 
 
-def measure(path: Path, window: int | None = None) -> dict:
-    """Cost figures of one run, over all its compression states or over the first `window`."""
+def collect(path: Path) -> dict:
+    """The compact record of one run: what the report computes its figures from."""
+    from hydrogel_dolfinx.analysis.statistics import load_run
+
     run = load_run(path)
-    c = run["columns"]
+    proc = path / "process.json"
+    mu = path / "mu_timing.json"
+    return {"status": run["status"], "dofs": run["info"]["mesh"]["dofs"],
+            "surface_nodes": run["info"]["mesh"]["surface_nodes"],
+            "peak_rss_MB_per_rank": json.loads(proc.read_text()).get("peak_rss_MB_per_rank")
+            if proc.exists() else None,
+            "columns": {k: run["columns"][k] for k in COLUMNS},
+            "mu_timing": json.loads(mu.read_text()) if mu.exists() else None}
+
+
+def _time_mu(sizes, ranks) -> None:
+    """Both μ routes on the last state of every run not yet timed, each its own process."""
+    for n in sizes:
+        for r in ranks:
+            path = OUT / "runs" / f"n{n}_np{r}"
+            if not (path / "checkpoint.npz").exists() or (path / "mu_timing.json").exists():
+                continue
+            cmd = [sys.executable, str(Path(__file__).resolve()), "--time-mu-of", str(path)]
+            if r > 1:
+                cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(r), *cmd]
+            print(f"N = {n * n}, {r} rank(s): timing μ on the last state ...", flush=True)
+            subprocess.run(cmd, check=True)
+
+
+def run(args) -> None:
+    if args.time_mu_of is not None:
+        time_mu_at_checkpoint(args.time_mu_of)
+        raise SystemExit(0)
+    sizes = [int(s) for s in args.sizes.split(",")]
+    ranks = [int(s) for s in args.ranks.split(",")]
+    if args.budget <= 0:
+        raise harness.HarnessError("--budget must be positive")
+    if not args.mu_at_checkpoint:
+        for n in sizes:
+            for r in ranks:
+                if r == 1 or n >= 6:  # 2 ranks from N = 36 up: below, too small to split
+                    run_one(n, r, args.budget)
+    _time_mu(sizes, ranks)
+    old = harness.read_data(NAME, required=False) or {}
+    runs = dict(old.get("runs", {}))
+    for n in sizes:
+        for r in ranks:
+            path = OUT / "runs" / f"n{n}_np{r}"
+            if (path / "compression.csv").exists():
+                runs[f"n{n}_np{r}"] = {"n": n, "ranks": r, **collect(path)}
+    harness.write_data(NAME, {"target": TARGET, "runs": runs})
+
+
+def measure(run: dict, window: int | None = None) -> dict:
+    """Cost figures of one run, over all its compression states or over the first `window`."""
+    c = {k: np.array([harness.num(v) for v in run["columns"][k]]) for k in COLUMNS}
     steps = slice(1, None if window is None else 1 + window)  # row 0: jamming + relaxation
-    proc = json.loads((path / "process.json").read_text()) if (
-        path / "process.json").exists() else {}
-    its = c["snes_iterations"][steps]
-    wall = c["wall_s"][steps]
-    mu = c["shear_wall_s"][steps]
+    its, wall, mu = c["snes_iterations"][steps], c["wall_s"][steps], c["shear_wall_s"][steps]
     return {
-        "status": run["status"], "dofs": run["info"]["mesh"]["dofs"],
-        "surface_nodes": run["info"]["mesh"]["surface_nodes"], "states": int(wall.size),
+        "status": run["status"], "dofs": run["dofs"], "states": int(wall.size),
         "pressure": float(c["pressure"][steps][-1]) if wall.size else float("nan"),
         "first_s": float(c["wall_s"][0]), "first_its": int(c["snes_iterations"][0]),
-        "s_per_equilibrium": float(np.median(wall)), "s_per_iteration": float(
-            np.sum(wall) / max(np.sum(its), 1)), "its_per_equilibrium": float(np.mean(its)),
+        "s_per_equilibrium": float(np.median(wall)) if wall.size else float("nan"),
+        "s_per_iteration": float(np.sum(wall) / max(np.sum(its), 1)),
+        "its_per_equilibrium": float(np.mean(its)) if wall.size else float("nan"),
         "s_per_mu": float(np.median(mu[mu > 0])) if np.any(mu > 0) else float("nan"),
-        # all accepted states, row 0 and μ included (rejected trial steps are not in the table;
-        # run.json's wall_s covers only the last segment of a resumed run)
-        "run_s": float(np.sum(c["wall_s"]) + np.sum(c["shear_wall_s"])),
-        "peak_rss_MB_per_rank": proc.get("peak_rss_MB_per_rank", float("nan")),
+        # all accepted states, row 0 and μ included (rejected trial steps are not in the table)
+        "run_s": float(np.nansum(c["wall_s"]) + np.nansum(c["shear_wall_s"])),
+        "peak_rss_MB_per_rank": harness.num(run["peak_rss_MB_per_rank"]),
     }
 
 
-def shared_states(a: Path, b: Path, rtol: float = 1e-8) -> int:
-    """How many leading compression states two runs share (same φ and Π to `rtol`)."""
-    ca, cb = load_run(a)["columns"], load_run(b)["columns"]
-    k = min(ca["phi"].size, cb["phi"].size)
-    same = (np.isclose(ca["phi"][:k], cb["phi"][:k], rtol=rtol, atol=0.0)
+def shared_states(a: dict, b: dict) -> int:
+    """How many leading compression states two runs share (same φ and Π)."""
+    ca, cb = a["columns"], b["columns"]
+    k = min(len(ca["phi"]), len(cb["phi"]))
+    same = (np.isclose(ca["phi"][:k], cb["phi"][:k], rtol=1e-8, atol=0.0)
             & np.isclose(ca["pressure"][:k], cb["pressure"][:k], rtol=1e-6, atol=1e-12))
     return int(np.argmin(same)) if not same.all() else k
 
 
-def shared_speedup(a: Path, b: Path) -> tuple[int, float, float]:
+def shared_speedup(a: dict, b: dict) -> tuple[int, float, float]:
     """States shared by runs a (1 rank) and b, and b's speed-up over them (time, iteration)."""
     k = shared_states(a, b) - 1  # compression states past row 0
     if k < 1:
         return 0, float("nan"), float("nan")
     ma, mb = measure(a, k), measure(b, k)
-    ta, tb = ma["s_per_iteration"] * ma["its_per_equilibrium"], (
-        mb["s_per_iteration"] * mb["its_per_equilibrium"])
+    ta = ma["s_per_iteration"] * ma["its_per_equilibrium"]
+    tb = mb["s_per_iteration"] * mb["its_per_equilibrium"]
     return k, ta / tb, ma["s_per_iteration"] / mb["s_per_iteration"]
 
 
-def fit_exponent(x, y) -> float:
-    x, y = np.asarray(x, float), np.asarray(y, float)
-    ok = np.isfinite(x) & np.isfinite(y) & (y > 0)
-    if ok.sum() < 2:
-        return float("nan")
-    return float(np.polyfit(np.log(x[ok]), np.log(y[ok]), 1)[0])
-
-
-def _row(n: int, p: int, r: dict) -> str:
-    return (f"| {n * n} | {p} | {r['dofs']} | {r['states']} | {r['pressure']:.3g} | "
-            f"{r['s_per_equilibrium']:.3g} | {r['its_per_equilibrium']:.3g} | "
-            f"{r['s_per_iteration']:.3g} | {r['s_per_mu']:.3g} |")
+def _row(n: int, p: int, r: dict) -> list:
+    return [n * n, p, r["dofs"], r["states"], f"{r['pressure']:.3g}",
+            f"{r['s_per_equilibrium']:.3g}", f"{r['its_per_equilibrium']:.3g}",
+            f"{r['s_per_iteration']:.3g}", f"{r['s_per_mu']:.3g}"]
 
 
 def _fits(rows: dict, mu: bool = True) -> str:
     dofs = [r["dofs"] for r in rows.values()]
     keys = [("s_per_equilibrium", "per equilibrium"), ("s_per_iteration", "per SNES iteration")]
     keys += [("s_per_mu", "per μ")] if mu else []
-    return ", ".join(f"{label} b = {fit_exponent(dofs, [r[key] for r in rows.values()]):.2f}"
+    return ", ".join(f"{label} b = "
+                     f"{harness.fit_exponent(dofs, [r[key] for r in rows.values()]):.2f}"
                      for key, label in keys)
 
 
-def report(sizes, ranks) -> Path:
-    import matplotlib
+HEAD = ["N", "ranks", "dofs", "states", "Π reached", "s/equilibrium", "SNES its/equilibrium",
+        "s/iteration", "s/μ (both routes)"]
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
 
-    paths = {(n, p): OUT / "runs" / f"n{n}_np{p}" for n in sizes for p in ranks}
-    first = {k: measure(v) for k, v in paths.items() if (v / "compression.csv").exists()}
-    rows = {k: r for k, r in first.items() if r["states"] > 0}  # past the first state
-    head = ("| N | ranks | dofs | states | Π reached | s/equilibrium | SNES its/equilibrium | "
-            "s/iteration | s/μ (both routes) |")
-    lines = [f"NΩ = {N_OMEGA}, seed 1, coarse resolution (h = 0.1), jamming → Π = {TARGET:g} NkT "
-             "(large N: as far as the time budget went, resumable); machine "
-             f"{platform.node()} ({platform.machine()}, 2 cores). Medians over the compression "
-             "states; s/iteration = total step time / total SNES iterations.", "",
-             "### Every state of each run", "",
-             head + " status | first state: s (its) | accepted states (s) | peak RSS/rank "
-             "(MB) |", "|---" * 13 + "|"]
+def _every_state(runs: dict, first: dict, rows: dict) -> list[str]:
+    table = []
     for (n, p), r in rows.items():
-        lines.append(_row(n, p, r) + f" {r['status']} | {r['first_s']:.0f} ({r['first_its']}) "
-                     f"| {r['run_s']:.0f} | {r['peak_rss_MB_per_rank']:.0f} |")
-    for key, path in paths.items():
-        if (path / "run.json").exists() and key not in rows:
-            status = json.loads((path / "run.json").read_text()).get("status")
+        table.append([*_row(n, p, r), r["status"], f"{r['first_s']:.0f} ({r['first_its']})",
+                      f"{r['run_s']:.0f}", f"{r['peak_rss_MB_per_rank']:.0f}"])
+    for key, run in runs.items():
+        if key not in rows:  # stopped before its first compression state
             r = first.get(key)
-            note = (f"{r['first_s']:.0f} ({r['first_its']})" if r else "not finished")
+            note = f"{r['first_s']:.0f} ({r['first_its']})" if r else "not finished"
             peak = f"{r['peak_rss_MB_per_rank']:.0f}" if r else ""
-            lines.append(f"| {key[0] ** 2} | {key[1]} | {r['dofs'] if r else ''} | 0 | | | | | "
-                         f"| {status}: no compression state yet | {note} | | {peak} |")
+            table.append([key[0] ** 2, key[1], run["dofs"], 0, "", "", "", "", "",
+                          f"{run['status']}: no compression state yet", note, "", peak])
     # only finished runs enter this fit: an interrupted one may have run beside other jobs
     serial = {n: r for (n, p), r in rows.items() if p == 1 and r["status"] == "completed"}
-    lines += ["", f"Fitted exponents (time ∝ dofs^b; serial completed runs, N = "
-              f"{', '.join(str(n * n) for n in serial)}): {_fits(serial)}."]
     # time per SNES iteration hardly depends on the path, so unfinished runs count here
     every = {n: r for (n, p), r in rows.items() if p == 1}
-    lines += [f"Per SNES iteration over every serial run, finished or not (N = "
-              f"{', '.join(str(n * n) for n in every)}): b = "
-              f"{fit_exponent([r['dofs'] for r in every.values()], [r['s_per_iteration'] for r in every.values()]):.2f}."]  # noqa: E501
+    b = harness.fit_exponent([r["dofs"] for r in every.values()],
+                             [r["s_per_iteration"] for r in every.values()])
+    return ["### Every state of each run", "",
+            *harness.table([*HEAD, "status", "first state: s (its)", "accepted states (s)",
+                            "peak RSS/rank (MB)"], table), "",
+            f"Fitted exponents (time ∝ dofs^b; serial completed runs, N = "
+            f"{', '.join(str(n * n) for n in serial)}): {_fits(serial)}.",
+            f"Per SNES iteration over every serial run, finished or not (N = "
+            f"{', '.join(str(n * n) for n in every)}): b = {b:.2f}."]
+
+
+def _window(runs: dict, rows: dict) -> tuple[list[str], dict]:
+    """The first K compression states of every run (K: the shortest run's count)."""
     window = min((r["states"] for r in rows.values()), default=0)
-    if window > 0:
-        win = {k: measure(paths[k], window) for k in rows}
-        lines += ["", (f"### The first {window} compression states of every run" if window > 1
-                         else "### The first compression state of every run"), "",
-                  head, "|---" * 9 + "|"]
-        lines += [_row(n, p, r) for (n, p), r in win.items()]
-        serial_win = {n: r for (n, p), r in win.items() if p == 1}
-        # μ is measured only above Π = 0.01 (a rigid packing): in a short window it rests on
-        # one or two early states, or none, so it is fitted over complete runs only
-        lines += ["", f"Fitted exponents over this window (serial, N = "
-                  f"{', '.join(str(n * n) for n in serial_win)}): "
-                  f"{_fits(serial_win, mu=False)}."]
-    else:
-        serial_win = {}
-    lines += [""]
+    if window == 0:
+        return [], {}
+    win = {k: measure(runs[k], window) for k in rows}
+    serial = {n: r for (n, p), r in win.items() if p == 1}
+    # μ is measured only above Π = 0.01 (a rigid packing): in a short window it rests on
+    # one or two early states, or none, so it is fitted over complete runs only
+    return ["", f"### The first {window} compression states of every run" if window > 1
+            else "### The first compression state of every run", "",
+            *harness.table(HEAD, [_row(n, p, r) for (n, p), r in win.items()]), "",
+            f"Fitted exponents over this window (serial, N = "
+            f"{', '.join(str(n * n) for n in serial)}): {_fits(serial, mu=False)}."], win
+
+
+def _speedups(runs: dict, rows: dict, sizes) -> list[str]:
+    lines = [""]
     for n in sizes:
         if (n, 1) in rows and (n, 2) in rows:
-            k, per_state, per_it = shared_speedup(paths[(n, 1)], paths[(n, 2)])
+            k, per_state, per_it = shared_speedup(runs[(n, 1)], runs[(n, 2)])
             whole = rows[(n, 1)]["s_per_iteration"] / rows[(n, 2)]["s_per_iteration"]
             both = all(rows[(n, q)]["status"] == "completed" for q in (1, 2))
             run = (f"; whole run {rows[(n, 1)]['run_s'] / rows[(n, 2)]['run_s']:.2f}"
                    if both else "")
-            lines.append(f"2-rank speed-up at N = {n * n}: over the {k} state{'s' * (k != 1)} both "
-                         "runs share "
-                         f"{per_state:.2f} (time), {per_it:.2f} (per SNES iteration); per SNES "
-                         f"iteration over every state {whole:.2f}{run}.")
-    timed = {k: json.loads((v / "mu_timing.json").read_text()) for k, v in paths.items()
-             if (v / "mu_timing.json").exists()}
-    if timed:
-        lines += ["", "### μ on the last saved state of every run", "",
-                  "Measured by `--mu-at-checkpoint`, the same way at every N: the state is "
-                  "loaded and re-equilibrated (setup), then μ by linear response and by the "
-                  "ε = 1e-4 step. Runs stopped early sit below Π = 0.01, where the protocol "
-                  "measures no μ; the in-run column (median over Π = 0.01–0.5) shows how "
-                  "little the cost depends on Π. A step whose μ differs from the linear "
-                  "response by more than 5 % set off a rearrangement (not tangent); its time "
-                  "is that of another computation and is left out of the fits.", "",
-                  "| N | ranks | dofs | Π of the state | setup (s) | μ linear (s) | μ step (s) | "
-                  "both (s) | in-run both (s) | μ linear | μ step |", "|---" * 11 + "|"]
-        tangent = {}
-        for (n, p), t in sorted(timed.items()):
-            r = first.get((n, p), {})
-            tangent[(n, p)] = bool(abs(t["mu_step"] / t["mu_linear"] - 1) <= 0.05)
-            step = (f"{t['step_s']:.3g}" if tangent[(n, p)] else
-                    "failed" if t.get("step_error") else f"{t['step_s']:.3g}, not tangent")
-            lines.append(f"| {n * n} | {p} | {r.get('dofs', '')} "
-                         f"| {t['pressure']:.3g} | {t['setup_s']:.0f} | {t['linear_s']:.3g} | "
-                         f"{step} | {t['linear_s'] + t['step_s']:.3g} | "
-                         f"{r.get('s_per_mu', float('nan')):.3g} | "
-                         f"{t['mu_linear']:.3g} | {t['mu_step']:.3g} |")
-        serial_mu = {n: t for (n, p), t in sorted(timed.items()) if p == 1 and (n, p) in first}
-        if len(serial_mu) > 1:
-            dofs = np.array([first[(n, 1)]["dofs"] for n in serial_mu])
-            ok = np.array([tangent[(n, 1)] for n in serial_mu])
-            lin = [t["linear_s"] for t in serial_mu.values()]
-            step = np.array([t["step_s"] for t in serial_mu.values()])
-            lines += ["", f"Fitted exponents of μ on the last state (serial, N = "
-                      f"{', '.join(str(n * n) for n in serial_mu)}): linear response b = "
-                      f"{fit_exponent(dofs, lin):.2f}; strain step b = "
-                      f"{fit_exponent(dofs[ok], step[ok]):.2f} (tangent states, N = "
-                      f"{', '.join(str(n * n) for n, k in zip(serial_mu, ok, strict=True) if k)})."]
-        for n in sizes:
-            if (n, 1) in timed and (n, 2) in timed:
-                t1, t2 = timed[(n, 1)], timed[(n, 2)]
-                same = np.isclose(t1["pressure"], t2["pressure"], rtol=1e-6)
-                lines.append(f"2-rank speed-up of linear-response μ at N = {n * n} (each run's "
-                             f"own last state{'' if same else ', not the same state'}): "
-                             f"{t1['linear_s'] / t2['linear_s']:.2f}.")
-    fig, ax = plt.subplots(figsize=(5.2, 3.8))
+            lines.append(f"2-rank speed-up at N = {n * n}: over the {k} state{'s' * (k != 1)} "
+                         f"both runs share {per_state:.2f} (time), {per_it:.2f} (per SNES "
+                         f"iteration); per SNES iteration over every state {whole:.2f}{run}.")
+    return lines
+
+
+MU_NOTE = ("Measured by `--mu-at-checkpoint`, the same way at every N: the state is loaded and "
+           "re-equilibrated (setup), then μ by linear response and by the ε = 1e-4 step. Runs "
+           "stopped early sit below Π = 0.01, where the protocol measures no μ; the in-run "
+           "column (median over Π = 0.01–0.5) shows how little the cost depends on Π. A step "
+           "whose μ differs from the linear response by more than 5 % set off a rearrangement "
+           "(not tangent); its time is that of another computation and is left out of the fits.")
+
+
+def _mu_section(runs: dict, first: dict, sizes) -> list[str]:
+    timed = {k: r["mu_timing"] for k, r in sorted(runs.items()) if r["mu_timing"]}
+    if not timed:
+        return []
+    rows, tangent = [], {}
+    for (n, p), t in timed.items():
+        tangent[(n, p)] = harness.is_tangent(t)
+        step_s = harness.num(t["step_s"])
+        step = (f"{step_s:.3g}" if tangent[(n, p)] else
+                "failed" if t.get("step_error") else f"{step_s:.3g}, not tangent")
+        rows.append([n * n, p, runs[(n, p)]["dofs"], f"{t['pressure']:.3g}",
+                     f"{t['setup_s']:.0f}", f"{t['linear_s']:.3g}", step,
+                     f"{t['linear_s'] + step_s:.3g}", f"{first[(n, p)]['s_per_mu']:.3g}",
+                     f"{t['mu_linear']:.3g}", f"{harness.num(t['mu_step']):.3g}"])
+    lines = ["", "### μ on the last saved state of every run", "", MU_NOTE, "",
+             *harness.table(["N", "ranks", "dofs", "Π of the state", "setup (s)",
+                             "μ linear (s)", "μ step (s)", "both (s)", "in-run both (s)",
+                             "μ linear", "μ step"], rows)]
+    serial = [n for (n, p) in timed if p == 1]
+    if len(serial) > 1:
+        dofs = np.array([runs[(n, 1)]["dofs"] for n in serial])
+        ok = np.array([tangent[(n, 1)] for n in serial])
+        lin = [timed[(n, 1)]["linear_s"] for n in serial]
+        step = np.array([harness.num(timed[(n, 1)]["step_s"]) for n in serial])
+        lines += ["", f"Fitted exponents of μ on the last state (serial, N = "
+                  f"{', '.join(str(n * n) for n in serial)}): linear response b = "
+                  f"{harness.fit_exponent(dofs, lin):.2f}; strain step b = "
+                  f"{harness.fit_exponent(dofs[ok], step[ok]):.2f} (tangent states, N = "
+                  f"{', '.join(str(n * n) for n, k in zip(serial, ok, strict=True) if k)})."]
+    for n in sizes:
+        if (n, 1) in timed and (n, 2) in timed:
+            t1, t2 = timed[(n, 1)], timed[(n, 2)]
+            same = np.isclose(t1["pressure"], t2["pressure"], rtol=1e-6)
+            lines.append(f"2-rank speed-up of linear-response μ at N = {n * n} (each run's "
+                         f"own last state{'' if same else ', not the same state'}): "
+                         f"{t1['linear_s'] / t2['linear_s']:.2f}.")
+    return lines
+
+
+def report(args) -> list:
+    data = harness.read_data(NAME)
+    runs = {(r["n"], r["ranks"]): r for r in data["runs"].values()}
+    runs = dict(sorted(runs.items()))
+    sizes = sorted({n for n, _ in runs})
+    first = {k: measure(r) for k, r in runs.items()}
+    rows = {k: r for k, r in first.items() if r["states"] > 0}  # past the first state
+    m = data["machine"]
+    window, win = _window(runs, rows)
+    lines = [f"NΩ = {N_OMEGA}, seed 1, coarse resolution (h = 0.1), jamming → Π = "
+             f"{data['target']:g} NkT (large N: as far as the time budget went, resumable); "
+             f"machine {m['node']} ({m['arch']}, {m['cores']} cores). Medians over the "
+             "compression states; s/iteration = total step time / total SNES iterations.", "",
+             *_every_state(runs, first, rows), *window, *_speedups(runs, rows, sizes),
+             *_mu_section(runs, first, sizes)]
+    return [harness.write_report(OUT / f"{NAME}.md", lines, args.force), figure(win)]
+
+
+def figure(win: dict):
+    """Time per equilibrium, per SNES iteration and per μ against dofs (the common window)."""
+    fig = harness.figure(figsize=(5.2, 3.8))
+    ax = fig.subplots()
     for (key, label), colour in zip((("s_per_equilibrium", "per equilibrium"),
                                      ("s_per_iteration", "per SNES iteration"),
                                      ("s_per_mu", "per μ")), ("C0", "C1", "C2"), strict=True):
-        ax.loglog([r["dofs"] for r in serial_win.values()],
-                  [r[key] for r in serial_win.values()], "o-", color=colour,
-                  label=f"{label}, 1 rank")
-        two = {n: r for (n, p), r in win.items() if p == 2} if window else {}
-        ax.loglog([r["dofs"] for r in two.values()], [r[key] for r in two.values()], "s--",
-                  color=colour, alpha=0.6, label=f"{label}, 2 ranks")
+        for p, style, alpha in ((1, "o-", 1.0), (2, "s--", 0.6)):
+            group = [r for (n, q), r in win.items() if q == p]
+            ax.loglog([r["dofs"] for r in group], [r[key] for r in group], style,
+                      color=colour, alpha=alpha, label=f"{label}, {p} rank{'s' * (p > 1)}")
     ax.set_xlabel("dofs")
-    ax.set_ylabel(f"wall time (s), first {window} states")
+    ax.set_ylabel(f"wall time (s), first {min((r['states'] for r in win.values()), default=0)}"
+                  " states")
     ax.legend(fontsize=7)
     fig.tight_layout()
-    OUT.mkdir(parents=True, exist_ok=True)
-    fig.savefig(OUT / "scaling.png", dpi=110)
-    path = OUT / "scaling.md"
-    path.write_text("\n".join(lines) + "\n")
-    return path
+    return harness.save_figure(fig, OUT / f"{NAME}.png")
 
 
-def main(argv=None) -> int:
-    p = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+def options(p) -> None:
     p.add_argument("--sizes", default="4,6,8,12,16", help="particles per side")
     p.add_argument("--ranks", default="1,2")
     p.add_argument("--budget", type=float, default=1800.0,
                    help="seconds per run segment (default 1800; the run stays resumable)")
-    p.add_argument("--report-only", action="store_true")
     p.add_argument("--mu-at-checkpoint", action="store_true",
                    help="only time both μ routes on the last state of every run of "
                         "--sizes/--ranks not yet timed so (runs nothing else)")
     p.add_argument("--time-mu-of", type=Path, help=argparse.SUPPRESS)  # the worker of it
-    a = p.parse_args(argv)
-    if a.time_mu_of is not None:
-        time_mu_at_checkpoint(a.time_mu_of)
-        return 0
-    sizes = [int(s) for s in a.sizes.split(",")]
-    ranks = [int(s) for s in a.ranks.split(",")]
-    if a.budget is not None and a.budget <= 0:
-        p.error("--budget must be positive")
-    if not (a.report_only or a.mu_at_checkpoint):
-        for n in sizes:
-            for r in ranks:
-                # 2 ranks from N = 36 up: below that the problem is too small to split
-                if r == 1 or n >= 6:
-                    run_one(n, r, a.budget)
-    if a.mu_at_checkpoint:
-        for n in sizes:
-            for r in ranks:
-                path = OUT / "runs" / f"n{n}_np{r}"
-                if not (path / "checkpoint.npz").exists() or (path / "mu_timing.json").exists():
-                    continue
-                cmd = [sys.executable, str(Path(__file__).resolve()), "--time-mu-of", str(path)]
-                if r > 1:
-                    cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(r), *cmd]
-                print(f"N = {n * n}, {r} rank(s): timing μ on the last state ...", flush=True)
-                subprocess.run(cmd, check=False)
-    print(report(sizes, ranks))
-    return 0
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    raise SystemExit(harness.main(__doc__, run, report, options))
