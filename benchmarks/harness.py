@@ -23,6 +23,7 @@ import json
 import math
 import os
 import platform
+import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
@@ -110,19 +111,26 @@ def read_data(name: str, required: bool = True) -> dict | None:
 
 
 def write_data(name: str, data: dict, source: str | None = None) -> Path:
-    """Store the raw results (merged by the caller), with the machine and what made them."""
-    data = dict(data)
-    data.setdefault("benchmark", name)
-    data["source"] = source or data.get("source") or (
-        f"measured by benchmarks/{name}.py, {time.strftime('%Y-%m-%d')}")
-    data.setdefault("machine", machine())
+    """Store the raw results (merged by the caller), stamped with this machine and date:
+    the file says where its last measurement was made."""
+    data = {"benchmark": name, **data,
+            "source": source or f"measured by benchmarks/{name}.py, {time.strftime('%Y-%m-%d')}",
+            "machine": machine()}
     DATA.mkdir(parents=True, exist_ok=True)
     path = data_path(name)
     tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(_clean(data), indent=1, ensure_ascii=False, allow_nan=False)
-                   + "\n")
+    tmp.write_text(dumps(data) + "\n")
     tmp.replace(path)  # a stopped run never leaves half a file
     return path
+
+
+def dumps(data: dict) -> str:
+    """Strict JSON, one key per line, and each innermost list of numbers on one line: a row
+    of numbers reads (and diffs) as one line."""
+    text = json.dumps(_clean(data), indent=1, ensure_ascii=False, allow_nan=False)
+    return re.sub(r"\[\s*([^\[\]{}\"]*?)\s*\]",
+                  lambda m: "[" + ", ".join(v.strip() for v in m[1].split(",")) + "]"
+                  if m[1].strip() else "[]", text)
 
 
 def num(value) -> float:

@@ -38,6 +38,12 @@ REPEATS = 5
 P2_BUDGET = 100  # Newton iterations to relax the P1 state in P2 (P1 → P2 is a small change)
 
 
+def config():
+    from hydrogel_dolfinx.config import PackingConfig
+
+    return PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
+
+
 def _best_time(fn, repeats: int = REPEATS) -> tuple[float, object]:
     best, value = np.inf, None
     for _ in range(repeats):
@@ -182,16 +188,14 @@ def graded_vs_uniform() -> dict | None:
 def run(args) -> None:
     from mpi4py import MPI
 
-    from hydrogel_dolfinx.config import PackingConfig
     from hydrogel_dolfinx.model import PackingModel
     from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
     if MPI.COMM_WORLD.size != 1:
         raise harness.HarnessError("benchmarks/savings.py runs serially")
     state = harness.output_dir(NAME) / "state"
-    config = PackingConfig(n=4, seed=1, n_omega=1 / 133, surface_spacing=0.1)  # coarse, R = 6h
     control = CompressionControl(target_pressure=PRESSURE, shear_eps=None)
-    compress(config, control, state, resume=(state / "checkpoint.npz").exists(),
+    compress(config(), control, state, resume=(state / "checkpoint.npz").exists(),
              comm=MPI.COMM_SELF, progress=False)
     model = PackingModel.from_run(state, comm=MPI.COMM_SELF)
     if not model.equilibrate().converged:

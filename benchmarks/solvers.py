@@ -220,12 +220,12 @@ def _summary(c: Counted, x: np.ndarray, atol: float, extra: dict | None = None) 
     return out
 
 
-def _thin(history, step: float = 0.01) -> list:
-    """The history for the log–log figure: a point per 1 % of wall time or of residual
-    (thousands of evaluations would make the raw file anything but compact)."""
+def _thin(history, step: float = 0.03) -> list:
+    """The history for the log–log figure: a point per 3 % of wall time (thousands of
+    evaluations would make the raw file anything but compact), and the last one."""
     kept = []
     for t, r in history:
-        if not kept or t > kept[-1][0] * (1 + step) or abs(np.log(r / kept[-1][1])) > step:
+        if not kept or t > kept[-1][0] * (1 + step):
             kept.append((t, r))
     if history and kept[-1] != history[-1]:
         kept.append(history[-1])
