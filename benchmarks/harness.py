@@ -148,29 +148,35 @@ def table(header: Sequence[str], rows: Iterable[Iterable]) -> list[str]:
     return [row(header), "|" + "---|" * len(header), *(row(r) for r in rows)]
 
 
-def _shape(text: str) -> tuple[int, list[str]]:
-    """Table rows (separators excluded) and headings of a markdown text."""
+def _shape(text: str) -> tuple[int, int, list[str]]:
+    """Table rows (separators excluded), their filled cells, and the headings of a text."""
     lines = text.splitlines()
-    rows = sum(1 for s in lines if s.startswith("|") and not set(s) <= set("|-: "))
-    return rows, [s for s in lines if s.startswith("#")]
+    rows = [s for s in lines if s.startswith("|") and not set(s) <= set("|-: ")]
+    cells = sum(1 for s in rows for c in s.strip().strip("|").split("|") if c.strip())
+    return len(rows), cells, [s for s in lines if s.startswith("#")]
 
 
 def write_report(path: Path, lines: Sequence[str], force: bool = False) -> Path:
-    """Write a report, refusing to replace one with fewer table rows or fewer sections
-    (a lost raw file or a failed run must not shrink a committed report unnoticed)."""
+    """Write a report, refusing to replace one with fewer table rows, fewer filled table
+    cells (a run turned into "not run") or fewer sections: a lost raw file or a failed run
+    must not shrink a committed report unnoticed."""
     text = "\n".join(lines).rstrip("\n") + "\n"
     path = Path(path)
     if path.exists() and not force:
-        old_rows, old_heads = _shape(path.read_text())
-        new_rows, new_heads = _shape(text)
+        old_rows, old_cells, old_heads = _shape(path.read_text())
+        new_rows, new_cells, new_heads = _shape(text)
         lost = [h for h in old_heads if h not in new_heads]
-        if new_rows < old_rows or lost:
-            what = f"{new_rows} table rows instead of {old_rows}" if new_rows < old_rows else ""
+        what = []
+        if new_rows < old_rows:
+            what.append(f"{new_rows} table rows instead of {old_rows}")
+        elif new_cells < old_cells:
+            what.append(f"{new_cells} filled table cells instead of {old_cells}")
+        if lost:
             more = f" and {len(lost) - 3} more" if len(lost) > 3 else ""
-            what += ("; " if what and lost else "") + (
-                f"{len(lost)} sections lost: {', '.join(lost[:3])}{more}" if lost else "")
+            what.append(f"{len(lost)} sections lost: {', '.join(lost[:3])}{more}")
+        if what:
             raise HarnessError(f"refusing to overwrite {relative(path)}: the new report has "
-                               f"{what}. Pass --force to accept it.")
+                               f"{'; '.join(what)}. Pass --force to accept it.")
     path.parent.mkdir(parents=True, exist_ok=True)
     if not path.exists() or path.read_text() != text:
         path.write_text(text)
