@@ -30,8 +30,10 @@ from hydrogel_dolfinx.contact.node_pair import ContactLaw
 from hydrogel_dolfinx.monolith import free_swelling_ratio, validate_material
 from hydrogel_dolfinx.parameters import ParameterError, check_positive, from_dict, parameter
 
-__all__ = ["RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig", "default_resolution"]
+__all__ = ["CONTACT_MODELS", "RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig",
+           "default_resolution"]
 
+CONTACT_MODELS = ("node-pair", "barrier")
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
@@ -102,6 +104,15 @@ class PackingConfig:
         None, "interior element size (default min(0.5, 6h))", "dry length")
     degree: int = parameter(1, "Lagrange degree of u, 1 or 2 (P2 packings stall with the "
                             "node-pair contact: a surface element folds)")
+    contact: str = parameter(
+        "node-pair", "contact model: node-pair (the paper's power law between surface nodes of "
+        "different particles) or barrier (sharp point–edge barrier, self-contact included)",
+        kind="str", choices=CONTACT_MODELS)
+    barrier_width: float = parameter(0.03, "barrier contact: activation distance d̂",
+                                     "dry length")
+    barrier_pressure: float = parameter(
+        10.0, "barrier contact: the contact pressure at which two flat free-swollen surfaces "
+        "rest d̂/2 apart (sets the stiffness)", "NkT")
     contact_range: float | None = parameter(None, "contact length R / h (default: R = 0.6)")
     contact_strength: float = parameter(1.0, "contact strength V0 / (NkT s²), s the dry "
                                         "surface node spacing")
@@ -148,6 +159,16 @@ class PackingConfig:
         return free_swelling_ratio(self.core_n_omega, self.chi)
 
     @property
+    def barrier_law(self):
+        """The barrier contact's (d̂, κ): κ from ``barrier_pressure``
+        (:func:`~hydrogel_dolfinx.contact.barrier_item.stiffness`)."""
+        from hydrogel_dolfinx.contact.barrier import BarrierLaw
+        from hydrogel_dolfinx.contact.barrier_item import stiffness
+
+        return BarrierLaw(self.barrier_width,
+                          stiffness(self.barrier_width, self.barrier_pressure, self.j0))
+
+    @property
     def contact_law(self) -> ContactLaw:
         h = self.surface_spacing
         R = self.contact_range * h
@@ -183,6 +204,12 @@ class PackingConfig:
                 "jitter", f"jitter must lie in [0, clearance/4] = [0, {0.25 * self.clearance}]"
                 f", got {self.jitter!r}")
         self._validate_cores()
+        if self.contact not in CONTACT_MODELS:
+            raise ParameterError("contact", f"contact must be one of {list(CONTACT_MODELS)}, "
+                                 f"got {self.contact!r}")
+        if self.contact == "barrier":
+            self._validate_barrier()
+            return
         stretch = np.sqrt(self.j0)
         h, R = self.surface_spacing, self.contact_range * self.surface_spacing
         rc = self.cutoff * R
@@ -204,6 +231,18 @@ class PackingConfig:
                 f"({0.5 * stretch:.3g}); use surface_spacing <= "
                 f"{0.5 * stretch / (self.cutoff * self.contact_range):.3g}"
             )
+
+    def _validate_barrier(self) -> None:
+        check_positive(self, "barrier_width", "barrier_pressure")
+        if self.degree != 1:
+            raise ParameterError("degree", "the barrier contact acts on P1 surfaces: degree 1")
+        # the skin it leaves must stay a small part of the particles, and the self-contact
+        # exclusion along a ring is exact only for d̂ below the dry radius
+        if not self.barrier_width <= 0.25:
+            raise ParameterError(
+                "barrier_width", f"barrier_width d̂ = {self.barrier_width:g} is larger than a "
+                "quarter of the small particles' dry radius (1): the gaps it leaves would be "
+                "a large part of the packing; use barrier_width <= 0.25")
 
     def _validate_cores(self) -> None:
         cores = self.core_particles

@@ -28,6 +28,7 @@ from hydrogel_dolfinx.geometry import (
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.monolith import osmotic_pressure
 from hydrogel_dolfinx.packing import Packing, bidisperse_grid, check_separated
+from hydrogel_dolfinx.parameters import ParameterError
 from hydrogel_dolfinx.solver.domain import JacobianDomain, energy_measure
 from hydrogel_dolfinx.solver.linalg import ZERO_MODE_SHIFT
 from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult
@@ -52,8 +53,18 @@ class PackingModel:
                 clearance=config.clearance * law.rc,
                 jitter=config.jitter * law.rc,
             )
-        # swollen disks must not overlap (a gap below the contact cut-off is allowed)
-        check_separated(packing.centers, packing.swollen_radii, packing.box, min_gap=0.0)
+        # swollen disks must not overlap (a gap below the node-pair cut-off is allowed; the
+        # barrier must start inactive, so no surface crosses another as it swells)
+        if config.contact == "barrier":
+            try:
+                check_separated(packing.centers, packing.swollen_radii, packing.box,
+                                min_gap=config.barrier_width)
+            except ValueError as err:
+                raise ParameterError(
+                    "barrier_width", f"barrier_width d̂ = {config.barrier_width:g} is larger "
+                    f"than the gaps of the initial packing allow ({err})") from None
+        else:
+            check_separated(packing.centers, packing.swollen_radii, packing.box, min_gap=0.0)
         self.packing = packing
         self.core_cell_count = 0
         self.cores = {k: config.core_radius * float(packing.radii[k])
@@ -78,9 +89,7 @@ class PackingModel:
         self.materials = n_omega, chi, j0 = self._materials()
         dx = energy_measure(mesh, config.degree)
         energy = flory_rehner_energy(deformation_gradient(self.u), n_omega, chi) * dx
-        self.contact = ContactItem(
-            self.V, self.mesh_data, self.packing.n_particles, law, self.box
-        )
+        self.contact = self._contact_item()
         self.domain = JacobianDomain(self.u)
         self.solver = Equilibrium(
             self.u, energy, items=[self.domain, self.contact], atol=config.atol,
@@ -88,6 +97,15 @@ class PackingModel:
         )
         self.probe = StateProbe(self.u, n_omega, chi, j0, dx=dx, domain=self.domain)
         self.law = law
+        self.solver.refresh()  # the items see the free-swollen state, not the dry mesh
+
+    def _contact_item(self):
+        n = self.packing.n_particles
+        if self.config.contact == "barrier":
+            from hydrogel_dolfinx.contact.barrier_item import BarrierItem
+
+            return BarrierItem(self.V, self.mesh_data, n, self.config.barrier_law, self.box)
+        return ContactItem(self.V, self.mesh_data, n, self.config.contact_law, self.box)
 
     def _materials(self):
         """(NΩ, χ, J0) as constants, or as DG0 functions when some particles have a core."""
@@ -133,13 +151,27 @@ class PackingModel:
 
     @property
     def contact_length(self) -> float:
-        """The length scale of the contact law (R): the scale of a safe trial move."""
+        """The length scale of the contact model (R, or d̂ for the barrier): the scale of a
+        safe trial move."""
+        if self.config.contact == "barrier":
+            return self.config.barrier_width
         return self.law.R
 
     def contact_disk_radii(self) -> np.ndarray:
-        """Radii of the swollen particles plus rc/2: such disks touch where node pairs start
-        to interact (the rigid-disk stage of :mod:`hydrogel_dolfinx.jamming`)."""
-        return self.packing.stretch * self.packing.radii + 0.5 * self.law.rc
+        """Radii of the swollen particles plus half the contact range (rc, or d̂): such disks
+        touch where the contact starts to act (the rigid-disk stage of
+        :mod:`hydrogel_dolfinx.jamming`)."""
+        reach = self.config.barrier_width if self.config.contact == "barrier" else self.law.rc
+        return self.packing.stretch * self.packing.radii + 0.5 * reach
+
+    def jamming_overlap(self, requested: float) -> float:
+        """The mean overlap (fraction of σ) of the jammed disks where the FE stage starts: as
+        requested for node pairs; for the barrier at most a fifth of d̂ (in length), so that
+        even pairs several times the mean overlap leave the gel surfaces apart."""
+        if self.config.contact != "barrier":
+            return requested
+        sigma = 2.0 * float(np.mean(self.contact_disk_radii()))
+        return min(requested, 0.2 * self.config.barrier_width / sigma)
 
     def positions(self) -> np.ndarray:
         """Current positions x = X + u of the local dof blocks."""
@@ -197,13 +229,13 @@ class PackingModel:
             "box_length": float(self.box[0]),
             "energy_elastic": m.energy_elastic,
             "energy_contact": self.contact.energy(),
+            "pressure_contact": float(-0.5 * np.trace(self.contact.stress()) / m.gel_area),
             "skin_fraction": 1.0 - m.gel_area / cell_area,
             "gel_area": m.gel_area,
             "min_J": m.min_J,
             "max_stretch_ratio": m.max_stretch_ratio,
             "n_contacts": len(self.contact.contacts()),
-            "n_node_pairs": int(len(self.contact.active_pairs())),
-            "min_pair_distance_over_R": self.contact.min_distance() / self.law.R,
+            **self.contact.summary(),
         }
 
     def statistics(self) -> dict:

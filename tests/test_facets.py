@@ -20,7 +20,7 @@ from hydrogel_dolfinx.analysis.facets import (
     facet_network,
     fit_amplitude,
 )
-from hydrogel_dolfinx.contact.overlap import surface_rings
+from hydrogel_dolfinx.contact.surface import surface_rings
 from hydrogel_dolfinx.periodic import minimum_image, wrap
 
 D, RC, H, RHO = 1.0, 0.06, 0.025, 0.08

@@ -4,7 +4,8 @@ import numpy as np
 import pytest
 
 from hydrogel_dolfinx import neighbors
-from hydrogel_dolfinx.contact.overlap import penetrating_nodes, points_in_polygon, surface_rings
+from hydrogel_dolfinx.contact.overlap import penetrating_nodes, points_in_polygon
+from hydrogel_dolfinx.contact.surface import surface_rings
 
 
 def ring(center, radius, n, phase=0.0):

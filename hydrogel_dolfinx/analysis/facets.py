@@ -2,7 +2,7 @@ r"""Facet network of a packing of deformable particles and its kinematics (pure 
 
 Input is the surface of every particle as a ring of nodes: ``x (N, 2)`` current positions,
 ``owner (N,)`` particle index per node, ``rings[k]`` the node indices of particle ``k`` in ccw
-boundary order (:func:`hydrogel_dolfinx.overlap.surface_rings`). A particle's own nodes are
+boundary order (:func:`hydrogel_dolfinx.contact.surface.surface_rings`). A particle's own nodes are
 never wrapped apart, but different particles may sit in different periodic images, so every
 separation *between* particles goes through the minimum image ``mi`` of the rectangular cell.
 

@@ -140,17 +140,6 @@ def _gather(comm: MPI.Comm, local: np.ndarray) -> np.ndarray:
     return np.concatenate(comm.allgather(np.ascontiguousarray(local)))
 
 
-def _surface_index(model) -> np.ndarray:
-    """Gathered surface-node index of every local dof block (owned and ghost), −1 if none."""
-    contact = model.contact
-    imap = model.V.dofmap.index_map
-    glob = imap.local_to_global(np.arange(imap.size_local + imap.num_ghosts, dtype=np.int32))
-    order = np.argsort(contact.global_blocks)
-    sorted_blocks = contact.global_blocks[order]
-    pos = np.minimum(np.searchsorted(sorted_blocks, glob), sorted_blocks.size - 1)
-    return np.where(sorted_blocks[pos] == glob, order[pos], -1)
-
-
 def _side_thirds(x: np.ndarray, nodes: np.ndarray) -> np.ndarray:
     """True for the nodes of one facet side in its middle third of arclength."""
     p = x[nodes]
@@ -171,7 +160,7 @@ def _facet_pressures(model, x, facets, cell_dofs, area, pressure):
         for nodes in fac.nodes:
             mid = _side_thirds(x, nodes)
             label[nodes] = 2 * f + np.where(mid, 0, 1)
-    surf = _surface_index(model)[cell_dofs]  # (owned cells, dofs per cell)
+    surf = model.contact.surface.local_index()[cell_dofs]  # (owned cells, dofs per cell)
     lab = np.where(surf >= 0, label[np.maximum(surf, 0)], -1)
     cell = np.broadcast_to(np.arange(lab.shape[0])[:, None], lab.shape)
     keep = lab >= 0
@@ -259,18 +248,17 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
     state does not converge.
     """
     comm = model.comm
-    contact = model.contact
+    surface = model.contact.surface
     n = model.packing.n_particles
     box = model.box.copy()
     dbox = eps * box * np.array([1.0, -1.0])
     measurement = model.observables()
-    u_local = model.u.x.array.reshape(-1, 2)
-    x = contact.X + contact._gather(u_local[contact._blocks])
+    x = surface.positions(model.u)
     c = particle_centroids(model)
     display_shift = -np.floor(c / box) * box
 
-    facets = facet_network(x, contact.owner, contact.rings, contact.nlist.pairs, box,
-                           model.law.rc)
+    pairs, cutoff = model.contact.partner_graph()
+    facets = facet_network(x, surface.owner, surface.rings, pairs, box, cutoff)
     counts = facet_counts(facets, n)
 
     # per-cell integrals of the unsheared state; DG0 dof q ↔ cell, owned dofs first
@@ -287,10 +275,10 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
     p_mid, p_end, a_mid, a_end = _facet_pressures(model, x, facets, cell_dofs, area_c, pressure_c)
 
     du_full, result = shear_increment(model, eps)
-    du = contact._gather(du_full.reshape(-1, 2)[contact._blocks])
+    du = surface.gather(du_full.reshape(-1, 2)[surface.blocks])
     dc = centroid_increments(model, du_full)
     kin = facet_kinematics(facets, x, du, c, dc, box, dbox)
-    kin["eps_L_vertex"] = vertex_stretch(facets, du, box, dbox, model.law.rc)
+    kin["eps_L_vertex"] = vertex_stretch(facets, du, box, dbox, cutoff)
     tri, img = periodic_delaunay(c, box)
     strain = delaunay_strain(c, dc, box, eps, tri, img, dbox)
     fields = local_fields(model, du_full, eps, counts)
@@ -306,8 +294,8 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
         shear_iterations=int(result.iterations),
         x=x,
         du=du,
-        owner=np.asarray(contact.owner, dtype=np.int64),
-        rings=contact.rings,
+        owner=np.asarray(surface.owner, dtype=np.int64),
+        rings=surface.rings,
         centroids=c,
         d_centroids=dc,
         display_shift=display_shift,

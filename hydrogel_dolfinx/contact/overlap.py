@@ -6,13 +6,13 @@ the wall the contact energy vanishes: an energy descent then walks into overlapp
 Such states are outside the model (particles do not overlap), so the solver treats them like
 ``J ≤ 1``, as a domain error.
 
-Each particle's boundary is a closed polygon through its surface nodes, ordered by polar angle
-about the particle's centre in the dry (circular) configuration; the order is kept as the
-particle deforms. A node ``i`` is tested against the polygon of another particle ``l`` only if
-it is in a neighbour-list pair with a node ``j`` of ``l``: a node crossing into ``l`` passes
-within a surface spacing of one of ``l``'s nodes. The test point is the image of ``x_i``
-nearest to ``x_j`` (minimum image), and ``l``'s polygon is unwrapped (its nodes are
-contiguous in space), so the test works across the periodic boundary.
+Each particle's boundary is a closed polygon through its surface nodes (the rings of
+:func:`~hydrogel_dolfinx.contact.surface.surface_rings`). A node ``i`` is tested against the
+polygon of another particle ``l`` only if it is in a neighbour-list pair with a node ``j`` of
+``l``: a node crossing into ``l`` passes within a surface spacing of one of ``l``'s nodes.
+The test point is the image of ``x_i`` nearest to ``x_j`` (minimum image), and ``l``'s
+polygon is unwrapped (its nodes are contiguous in space), so the test works across the
+periodic boundary.
 """
 
 from __future__ import annotations
@@ -22,22 +22,7 @@ from numpy.typing import ArrayLike, NDArray
 
 from hydrogel_dolfinx.periodic import minimum_image
 
-__all__ = ["penetrating_nodes", "points_in_polygon", "surface_rings"]
-
-
-def surface_rings(X: ArrayLike, owner: ArrayLike) -> list[NDArray[np.int64]]:
-    """For each particle (owner value 0..K−1), its node indices in boundary order (ccw)."""
-    X = np.asarray(X, dtype=float)
-    owner = np.asarray(owner)
-    rings = []
-    for k in range(int(owner.max()) + 1 if owner.size else 0):
-        idx = np.flatnonzero(owner == k)
-        if idx.size < 3:
-            raise ValueError(f"particle {k} has {idx.size} surface nodes; a ring needs >= 3")
-        c = X[idx].mean(axis=0)
-        angle = np.arctan2(X[idx, 1] - c[1], X[idx, 0] - c[0])
-        rings.append(idx[np.argsort(angle, kind="stable")])
-    return rings
+__all__ = ["penetrating_nodes", "points_in_polygon"]
 
 
 def points_in_polygon(p: ArrayLike, poly: ArrayLike) -> NDArray[np.bool_]:

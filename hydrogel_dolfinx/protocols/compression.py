@@ -153,8 +153,12 @@ def _minimum(model, control, long: bool):
 def _first_state(model, control, run, recorder, delta: float) -> None:
     t0 = time.perf_counter()
     jam = jam_disks(model.packing.centers, model.contact_disk_radii(), model.box,
-                    overlap=control.jamming_overlap)
+                    overlap=model.jamming_overlap(control.jamming_overlap))
     model.place_free_swollen(jam.centers, jam.box)
+    if not model.contact.admissible():  # the disks overlapped by more than the contact range
+        raise ParameterError(
+            "jamming_overlap", f"the jammed disks (mean overlap {jam.mean_overlap:.3g} of σ) "
+            "leave the particles overlapping: lower jamming_overlap")
     run.update_json(jamming={k: v for k, v in jam.__dict__.items()
                              if k not in ("centers", "box")} | {"box": jam.box.tolist()})
     recorder.say(f"rigid-disk stage: jammed at box {jam.box[0]:.4f} ({jam.steps} relaxations, "

@@ -1,0 +1,166 @@
+"""Where the wall time of a compression goes: one run, every part timed.
+
+A 36-particle packing (NΩ = 1/133, seed 1, default mesh) is compressed from jamming to a
+target Π with μ at every state. Named timers wrap the package's own functions (nothing in
+the package is changed): UFL assembly of the residual and the Hessian, the contact item
+(update, energy, gradient, Hessian), the LDLᵀ factorisation split by PETSc's own log into
+the symbolic analysis and the numeric factorisation, the triangular solves, the energies of
+the line search, the inertia checks, μ (both routes), measurements and files. What no timer
+covers is Python and PETSc overhead between them. Timers nest (the contact's energy runs
+inside a line-search energy): the table gives each part's own time, its children's removed.
+
+    python benchmarks/profile.py [--n 6] [--target-pressure 2] [--variant NAME]
+    python benchmarks/profile.py --report-only
+
+Each variant (the engine as it is at the time of measuring, named by ``--variant``) is kept
+in ``benchmarks/data/profile.json``, so a later engine is compared with an earlier one.
+"""
+
+# isort: off
+import hydrogel_dolfinx  # noqa: F401
+
+# isort: on
+import functools
+import time
+from collections import defaultdict
+from pathlib import Path
+
+import harness
+
+NAME = "profile"
+PARTS = [  # (label, module, qualified attribute)
+    ("residual assembly", "hydrogel_dolfinx.solver.minimiser", "Equilibrium.assemble_residual"),
+    ("Hessian assembly", "hydrogel_dolfinx.solver.minimiser", "Equilibrium.assemble_hessian"),
+    ("line-search energies", "hydrogel_dolfinx.solver.minimiser", "Equilibrium._objective"),
+    ("step limits (max_step)", "hydrogel_dolfinx.solver.minimiser", "Equilibrium._precheck"),
+    ("factorisation (MUMPS)", "hydrogel_dolfinx.solver.linalg", "DirectSolver.factorise"),
+    ("definite shift search", "hydrogel_dolfinx.solver.linalg", "definite_shift"),
+    ("contact: update", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.update"),
+    ("contact: energy", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.energy"),
+    ("contact: gradient", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.add_residual"),
+    ("contact: Hessian", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.add_jacobian"),
+    ("contact: pattern", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.insert_sparsity"),
+    ("contact: admissible", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.admissible"),
+    ("domain J > 1", "hydrogel_dolfinx.solver.domain", "JacobianDomain.admissible"),
+    ("inertia checks", "hydrogel_dolfinx.model", "PackingModel.negative_eigenvalues"),
+    ("saddle escapes", "hydrogel_dolfinx.protocols.relaxation", "escape_saddle"),
+    ("μ linear response", "hydrogel_dolfinx.analysis.shear", "shear_modulus_linear"),
+    ("μ strain step", "hydrogel_dolfinx.analysis.shear", "shear_modulus_step"),
+    ("measurements", "hydrogel_dolfinx.model", "PackingModel.observables"),
+    ("files (checkpoint, table)", "hydrogel_dolfinx.storage.rundir", "RunDirectory.save"),
+    ("rigid-disk stage", "hydrogel_dolfinx.protocols.compression", "jam_disks"),
+]
+
+
+class Timers:
+    """Inclusive and exclusive (children removed) wall time per label."""
+
+    def __init__(self):
+        self.total = defaultdict(float)
+        self.own = defaultdict(float)
+        self.calls = defaultdict(int)
+        self._stack: list[list] = []
+
+    def wrap(self, label: str, fn):
+        @functools.wraps(fn)
+        def timed(*args, **kwargs):
+            frame = [label, 0.0]
+            self._stack.append(frame)
+            t0 = time.perf_counter()
+            try:
+                return fn(*args, **kwargs)
+            finally:
+                dt = time.perf_counter() - t0
+                self._stack.pop()
+                self.total[label] += dt
+                self.own[label] += dt - frame[1]
+                self.calls[label] += 1
+                if self._stack:
+                    self._stack[-1][1] += dt
+        return timed
+
+
+def _install(timers: Timers) -> None:
+    import importlib
+
+    for label, module, attr in PARTS:
+        mod = importlib.import_module(module)
+        owner, name = (mod, attr) if "." not in attr else (getattr(mod, attr.split(".")[0]),
+                                                           attr.split(".")[1])
+        setattr(owner, name, timers.wrap(label, getattr(owner, name)))
+
+
+def _petsc_events() -> dict:
+    from petsc4py import PETSc
+
+    out = {}
+    for event in ("MatCholFctrSym", "MatCholFctrNum", "MatSolve"):
+        info = PETSc.Log.Event(event).getPerfInfo()
+        out[event] = {"time": float(info["time"]), "count": int(info["count"])}
+    return out
+
+
+def run(args) -> None:
+    from mpi4py import MPI
+    from petsc4py import PETSc
+
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
+
+    PETSc.Log.begin()
+    timers = Timers()
+    _install(timers)
+    out = harness.output_dir(NAME) / "runs" / args.variant
+    config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133)
+    t0 = time.perf_counter()
+    rows = compress(config, CompressionControl(target_pressure=args.target_pressure),
+                    out, comm=MPI.COMM_WORLD, progress=False,
+                    resume=(out / "run.json").exists())
+    wall = time.perf_counter() - t0
+    data = harness.read_data(NAME, required=False) or {"variants": {}}
+    data["variants"][args.variant] = {
+        "n": args.n, "target_pressure": args.target_pressure, "wall_s": wall,
+        "states": len(rows), "newton_iterations": int(sum(r["snes_iterations"] for r in rows)),
+        "own": dict(timers.own), "total": dict(timers.total), "calls": dict(timers.calls),
+        "petsc": _petsc_events(), "machine": harness.machine()}
+    harness.write_data(NAME, data)
+
+
+def report(args) -> list[Path]:
+    data = harness.read_data(NAME)
+    lines = ["One compression per variant (N = 36, NΩ = 1/133, seed 1, default mesh, jamming "
+             "→ Π target, μ at every state); own time of each part, children removed.", ""]
+    for name, v in data["variants"].items():
+        wall = v["wall_s"]
+        its = max(v["newton_iterations"], 1)
+        petsc = v["petsc"]
+        lines += [f"### {name}: {v['states']} states, {v['newton_iterations']} Newton "
+                  f"iterations, {wall:.0f} s", ""]
+        rows = []
+        for label, _, _ in PARTS:
+            own = v["own"].get(label, 0.0)
+            rows.append([label, f"{own:.1f}", f"{100 * own / wall:.1f} %",
+                         v["calls"].get(label, 0)])
+        rest = wall - sum(v["own"].values())
+        rows.append(["not covered (Python, PETSc glue)", f"{rest:.1f}",
+                     f"{100 * rest / wall:.1f} %", ""])
+        lines += harness.table(["part", "own time (s)", "share", "calls"], rows) + [""]
+        sym, num = petsc["MatCholFctrSym"], petsc["MatCholFctrNum"]
+        lines += [f"MUMPS (PETSc log): symbolic analysis {sym['time']:.1f} s in "
+                  f"{sym['count']} calls, numeric factorisation {num['time']:.1f} s in "
+                  f"{num['count']} calls ({1e3 * num['time'] / max(num['count'], 1):.0f} ms "
+                  f"each), triangular solves {petsc['MatSolve']['time']:.1f} s. Per Newton "
+                  f"iteration: {1e3 * wall / its:.0f} ms in all, of which "
+                  f"{1e3 * (sym['time'] + num['time']) / its:.0f} ms factorisation.", ""]
+    return [harness.write_report(harness.output_dir(NAME) / "profile.md", lines,
+                                 force=args.force)]
+
+
+def options(parser) -> None:
+    parser.add_argument("--n", type=int, default=6)
+    parser.add_argument("--target-pressure", type=float, default=2.0)
+    parser.add_argument("--variant", default="engine")
+
+
+if __name__ == "__main__":
+    raise SystemExit(harness.main(__doc__, run, report, options))

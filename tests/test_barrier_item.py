@@ -1,0 +1,209 @@
+"""The barrier contact inside the FE system: Taylor tests through the dofs (across the periodic
+boundary, and for a surface folded onto itself), MPI, symmetry, no intersection ever, errors."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+from helpers import taylor_rates
+from mpi4py import MPI
+
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.packing import Packing
+from hydrogel_dolfinx.parameters import ParameterError
+from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
+
+CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20, surface_spacing=0.1, contact="barrier",
+                       barrier_width=0.05)
+
+
+def _squeezed(model: PackingModel, target_gap: float) -> None:
+    """Bring the free-swollen particles together rigidly (centres scaled with the cell) until
+    the closest vertex–edge pair is nearer than ``target_gap``; some act across the boundary."""
+    c = model.packing.centers[model.particle_of_dof]
+    x0, box0 = model.positions(), model.box.copy()
+    for s in 0.999 ** np.arange(1, 3000):
+        model.set_state((x0 + (s - 1.0) * c - model.X).ravel(), s * box0)
+        if model.contact.min_distance() < target_gap:
+            return
+    raise AssertionError("particles never came into contact")
+
+
+def _taylor(model, du):
+    u0 = model.u.x.array.copy()
+
+    def at(h):
+        model.set_state(u0 + h * du, model.box)
+
+    dv = model.solver.assemble_residual().duplicate()
+    dv.array[:] = du[: dv.getLocalSize()]
+    return taylor_rates(model.solver, at, dv, 0.5 ** np.arange(1, 6))
+
+
+@pytest.mark.parallel
+def test_total_energy_taylor_with_the_barrier_across_the_boundary():
+    comm = MPI.COMM_WORLD
+    model = PackingModel(CONFIG, comm)
+    _squeezed(model, 0.5 * CONFIG.barrier_width)
+    contact = model.contact
+    assert len(contact.active_pairs()) > 10 and contact.energy() > 0
+    # pairs between particles that meet across a side of the cell
+    x, owner = contact.x, contact.owner
+    far = [np.abs(x[owner == k].mean(0) - x[owner == m].mean(0)) > 0.5 * model.box
+           for k, m in contact.contacts()]
+    assert any(np.any(f) for f in far)
+    rng = np.random.default_rng(11 + comm.rank)
+    du = rng.uniform(-1, 1, model.u.x.array.size) * 0.05 * CONFIG.barrier_width
+    for rates in _taylor(model, du):
+        assert np.all(rates > 1.8), rates
+
+
+def test_taylor_of_a_surface_folded_onto_itself():
+    # one particle's surface: a node pushed across to within d̂/2 of the node opposite it, more
+    # than m positions away along the ring (self-contact). The gel elements at the node are
+    # inverted by that, so the barrier item is tested alone, through the same dofs
+    import ufl
+    from dolfinx import fem
+
+    from hydrogel_dolfinx.solver.minimiser import Equilibrium
+
+    model = PackingModel(dataclasses.replace(CONFIG, clearance=20.0), MPI.COMM_SELF)
+    contact = model.contact
+    ring = contact.surface.rings[0]
+    i, j = ring[0], ring[len(ring) // 2]
+    x = contact.x
+    target = x[j] + 0.5 * CONFIG.barrier_width * (x[i] - x[j]) / np.linalg.norm(x[i] - x[j])
+    u = model.u.x.array.reshape(-1, 2).copy()
+    dof = np.flatnonzero(np.all(np.isclose(model.X, contact.surface.X[i], atol=1e-12), axis=1))
+    assert dof.size == 1
+    u[dof[0]] += target - x[i]
+    model.u.x.array[:] = u.ravel()
+    zero = fem.Constant(model.mesh, 0.0) * ufl.inner(model.u, model.u) * ufl.dx
+    alone = Equilibrium(model.u, zero, items=[contact])
+    alone.refresh()
+    assert contact.kernel.self_contacts() > 0 and contact.energy() > 0
+    u0 = model.u.x.array.copy()
+    du = np.random.default_rng(5).uniform(-1, 1, u0.size) * 0.02 * CONFIG.barrier_width
+
+    def at(h):
+        model.u.x.array[:] = u0 + h * du
+        alone.refresh()
+
+    dv = alone.assemble_residual().duplicate()
+    dv.array[:] = du[: dv.getLocalSize()]
+    for rates in taylor_rates(alone, at, dv, 0.5 ** np.arange(1, 6)):
+        assert np.all(rates > 1.8), rates
+
+
+@pytest.mark.parallel
+def test_barrier_energy_and_forces_independent_of_partition():
+    comm = MPI.COMM_WORLD
+    par, ser = PackingModel(CONFIG, comm), PackingModel(CONFIG, MPI.COMM_SELF)
+    for model in (par, ser):
+        _squeezed(model, 0.5 * CONFIG.barrier_width)
+    assert par.box == pytest.approx(ser.box, rel=1e-14)
+    assert par.contact.energy() == pytest.approx(ser.contact.energy(), rel=1e-12)
+    assert par.contact.contacts() == ser.contact.contacts()
+    g_par, g_ser = (m.solver.assemble_residual().norm() for m in (par, ser))
+    assert g_par == pytest.approx(g_ser, rel=1e-10)
+
+
+def test_two_particle_squeeze_is_symmetric():
+    """Two equal disks at (L/4, L/4), (3L/4, 3L/4) of a square cell: a square lattice turned by
+    45°, each touching four images of the other. Squeezed isotropically, the equilibrium keeps
+    the lattice's symmetry: isotropic network stress and no shear stress, to the mesh's own
+    asymmetry (as for node pairs: ≈ 1e-3 Π at h = 0.1)."""
+    config = PackingConfig(n=2, n_omega=1 / 20, surface_spacing=0.1, jitter=0.0,
+                           contact="barrier", barrier_width=0.05)
+    stretch = np.sqrt(config.j0)
+    L = (2 * stretch + 2 * config.barrier_width) * np.sqrt(2)
+    box = np.array([L, L])
+    packing = Packing(centers=np.array([[0.25, 0.25], [0.75, 0.75]]) * box,
+                      radii=np.array([1.0, 1.0]), species=np.array([0, 0]), box=box,
+                      stretch=stretch)
+    model = PackingModel(config, MPI.COMM_SELF, packing=packing)
+    model.solver.max_it = 100  # the symmetric start meets closest-feature changes often
+    for _ in range(8):
+        model.deform_affine([0.97, 0.97])
+        assert model.equilibrate().converged
+    assert model.negative_eigenvalues() == 0
+    row = model.observables()
+    P = row["pressure"]
+    assert row["n_contacts"] == 1 and P > 0.5
+    assert abs(row["sigma_xx"] - row["sigma_yy"]) < 5e-3 * P
+    assert abs(row["sigma_xy"]) < 5e-3 * P
+    # the skin left by the barrier is of order d̂ over the particle size, far below node pairs'
+    assert row["skin_fraction"] < 0.2 * CONFIG.contact_law.R
+    # the contact layer carries a stress of order gap/size of the network's
+    assert 0 < row["pressure_contact"] < 0.05 * P
+
+
+def test_a_step_into_another_particle_is_cut_before_contact():
+    model = PackingModel(CONFIG, MPI.COMM_SELF)
+    _squeezed(model, 0.9 * CONFIG.barrier_width)
+    contact = model.contact
+    assert model.solver.admissible()
+    # push one particle rigidly into its nearest neighbour by a whole swollen radius
+    v, e = contact.active_pairs()[np.argmin(contact.kernel.active_distances())]
+    k = contact.owner[v]
+    other = contact.owner[contact.kernel.edges[e, 0]]
+    direction = contact.x[contact.owner == other].mean(0) - contact.x[contact.owner == k].mean(0)
+    direction /= np.linalg.norm(direction)
+    du = np.zeros_like(model.u.x.array).reshape(-1, 2)
+    du[model.particle_of_dof == k] = np.sqrt(CONFIG.j0) * direction
+    from dolfinx import fem
+
+    step = fem.Function(model.V)
+    step.x.array[:] = du.ravel()
+    alpha = contact.max_step(model.u, step)
+    impact = alpha / contact.margin  # ipctk's time of impact along the step
+    assert 0 < impact < 0.1  # the gap is about d̂, the push a radius
+    u0 = model.u.x.array.copy()
+    model.set_state(u0 + alpha * du.ravel(), model.box)
+    assert model.solver.admissible() and contact.min_distance() > 0
+    # a little past the impact, and the full step, cross: outside the model
+    for fraction in (1.05 * impact, 1.0):
+        model.set_state(u0 + fraction * du.ravel(), model.box)
+        assert not model.solver.admissible() and model.solver.energy() == np.inf
+
+
+def test_compression_never_accepts_an_intersecting_state(tmp_path):
+    rows = compress(CONFIG, CompressionControl(target_pressure=1.0), tmp_path / "run",
+                    comm=MPI.COMM_SELF, progress=False)
+    assert rows[-1]["pressure"] >= 1.0
+    assert all(r["snes_reason"] > 0 and r["negative_eigenvalues"] == 0 for r in rows)
+    assert all(r["min_gap_over_dhat"] > 0 for r in rows)
+    model = PackingModel.from_run(tmp_path / "run", comm=MPI.COMM_SELF)
+    assert model.solver.admissible()  # the saved state: no surfaces crossing
+    # the node-pair law at the same Π leaves a skin of ~0.2 of the cell (R = 0.6); the barrier
+    # only gaps below d̂ = 0.05 and the voids not yet filled at Π = 1
+    assert rows[-1]["skin_fraction"] < 0.1
+
+
+def test_bad_barrier_input_names_the_parameter():
+    for kwargs, name in [({"barrier_width": 0.0}, "barrier_width"),
+                         ({"barrier_width": -0.01}, "barrier_width"),
+                         ({"barrier_width": 0.3}, "barrier_width"),
+                         ({"barrier_pressure": 0.0}, "barrier_pressure"),
+                         ({"degree": 2}, "degree"), ({"contact": "glue"}, "contact")]:
+        with pytest.raises(ParameterError) as err:
+            dataclasses.replace(CONFIG, **kwargs)
+        assert err.value.parameter == name
+    # a packing whose swollen disks are closer than d̂: the barrier would act at the start
+    stretch = np.sqrt(CONFIG.j0)
+    tight = Packing(centers=np.array([[5.0, 5.0], [5.0 + 2 * stretch + 0.01, 5.0]]),
+                    radii=np.array([1.0, 1.0]), species=np.array([0, 0]),
+                    box=np.array([30.0, 30.0]), stretch=stretch)
+    with pytest.raises(ParameterError, match="barrier_width .* larger than the gaps"):
+        PackingModel(CONFIG, MPI.COMM_SELF, packing=tight)
+
+
+def test_a_start_that_intersects_is_refused(tmp_path, monkeypatch):
+    # jamming overlaps that the barrier model cannot start from: an error naming the option
+    import hydrogel_dolfinx.model as model_module
+
+    monkeypatch.setattr(model_module.PackingModel, "jamming_overlap", lambda self, r: 0.05)
+    with pytest.raises(ParameterError, match="jamming_overlap"):
+        compress(CONFIG, CompressionControl(target_pressure=1.0), tmp_path / "run",
+                 comm=MPI.COMM_SELF, progress=False)
