@@ -273,57 +273,77 @@ def parse_seeds(text: str) -> list[int]:
 
 
 def _add_ensemble(subparsers: argparse._SubParsersAction) -> None:
-    from hydrogel_dolfinx.config import RESOLUTIONS
-
     parser = subparsers.add_parser(
         "ensemble",
         help="compression runs over seeds and NΩ; μ(Π) binned, the paper's main figure",
         description=(
-            "Runs one compression per (NΩ, seed) — one process each, resumable — with μ measured "
-            "at every jammed state, then writes ensemble.csv (mean, standard error and count of "
-            "μ per NΩ and Π bin) and shear_modulus.png (μ vs Π with the monolith, inset Π vs φ)."
+            "One compression per (NΩ, seed), each in its own resumable run directory, with μ at "
+            "every jammed state; then ensemble.csv (mean, standard error and count of μ per NΩ "
+            "and Π bin) and shear_modulus.png (μ vs Π with the monolith, inset Π vs φ). Under "
+            "mpiexec -n P the ranks form P/k groups (--ranks-per-run k) that take the members "
+            "in turn. Defaults here: 36 particles to Π = 10 NkT (the paper's figure)."
         ),
     )
-    parser.add_argument("--n", type=int, default=6, help="particles per side")
-    parser.add_argument("--seeds", default="1-5", help="seed range a-b or list (default 1-5)")
-    parser.add_argument("--n-omega", default="1/20,1/133,1/754", metavar="LIST")
-    parser.add_argument("--target-pressure", type=float, default=10.0)
-    parser.add_argument("--bin-width", type=float, default=1.0, help="Π bin width (NkT)")
-    parser.add_argument("--workers", type=int, default=2, help="runs at a time")
-    parser.add_argument("--resolution", default="default", choices=tuple(RESOLUTIONS),
-                        help="mesh of every run (as for compress)")
-    parser.add_argument("--out", type=Path, default=Path("results/ensemble"))
-    parser.add_argument("--report-only", action="store_true",
-                        help="only bin and plot the runs already in --out")
+    _model_options(parser, skip=("n_omega", "seed"))
+    parser.set_defaults(n="6", target_pressure="10")
+    arg = parser.add_argument_group("ensemble").add_argument
+    arg("--seeds", default="1-5", help="seed range a-b or list (default 1-5)")
+    arg("--n-omega", default="1/20,1/133,1/754", metavar="LIST", help="NΩ values (comma list)")
+    arg("--ranks-per-run", type=int, default=1, help="ranks of each run (divides the ranks)")
+    arg("--part", default="0/1", metavar="I/M",
+        help="run only the members j with j mod M = I (one job of a job array)")
+    arg("--bin-width", type=float, default=1.0, help="Π bin width (NkT)")
+    arg("--out", type=Path, default=Path("results/ensemble"))
+    arg("--report-only", action="store_true", help="only bin and plot the runs in --out")
     parser.set_defaults(run=_run_ensemble)
 
 
+def _part(text: str) -> tuple[int, int]:
+    try:
+        i, m = (int(v) for v in text.split("/"))
+    except ValueError:
+        raise UsageError(f"--part: expected I/M, got {text!r}") from None
+    if not 0 <= i < m:
+        raise UsageError(f"--part: I must lie in [0, M), got {text!r}")
+    return i, m
+
+
 def _run_ensemble(args: argparse.Namespace) -> int:
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.protocols.ensemble import members, run_members
+
+    seeds = parse_seeds(args.seeds)
+    n_omegas = _parse_list(args.n_omega, "--n-omega")
+    for t, v in n_omegas:
+        if not v > 0:
+            raise UsageError(f"--n-omega: NΩ must be > 0, got {t!r}")
+    args.n_omega, args.seed = n_omegas[0][0], None
+    config, control = _parameters(args)
+    if not args.bin_width > 0:
+        raise UsageError("--bin-width: must be > 0")
+    comm = MPI.COMM_WORLD
+    if args.ranks_per_run < 1 or comm.size % args.ranks_per_run:
+        raise UsageError(f"--ranks-per-run: must divide the {comm.size} ranks")
+    todo = members(config, n_omegas, seeds, args.out)
+    if not args.report_only:
+        run_members(todo, control, comm, args.ranks_per_run, _part(args.part),
+                    say=lambda line: print(line, flush=True))
+    if comm.rank != 0:
+        return 0
+    return _ensemble_report(args, [m.path for m in todo], control.target_pressure or 10.0)
+
+
+def _ensemble_report(args, paths, target_pressure: float) -> int:
     import numpy as np
 
     from hydrogel_dolfinx.analysis.statistics import bin_by_pressure, load_run, write_binned
     from hydrogel_dolfinx.plots.curves import shear_modulus_figure
-    from hydrogel_dolfinx.protocols.ensemble import launch_all, run_dir
 
-    seeds = parse_seeds(args.seeds)
-    texts = [t for t, _ in _parse_list(args.n_omega, "--n-omega")]
-    for t, v in _parse_list(args.n_omega, "--n-omega"):
-        if not v > 0:
-            raise UsageError(f"--n-omega: NΩ must be > 0, got {t!r}")
-    if args.n < 2:
-        raise UsageError(f"--n: n must be >= 2, got {args.n}")
-    if not args.target_pressure > 0 or not args.bin_width > 0:
-        raise UsageError("--target-pressure and --bin-width must be > 0")
-    # seed-major: an interrupted ensemble still covers every NΩ
-    jobs = [(args.n, t, s) for s in seeds for t in texts]
-    if not args.report_only:
-        launch_all(args.out, jobs, args.target_pressure, workers=args.workers,
-                   extra=["--resolution", args.resolution])
-    runs = [load_run(run_dir(args.out, *j)) for j in jobs
-            if (run_dir(args.out, *j) / "compression.csv").exists()]
+    runs = [load_run(p) for p in paths if (p / "compression.csv").exists()]
     if not runs:
         raise UsageError(f"--out: no runs found in {args.out}")
-    edges = np.arange(0.0, args.target_pressure + args.bin_width, args.bin_width)
+    edges = np.arange(0.0, target_pressure + args.bin_width, args.bin_width)
     binned = bin_by_pressure(runs, edges)
     table = write_binned(args.out / "ensemble.csv", binned)
     figure = shear_modulus_figure(
@@ -336,8 +356,8 @@ def _run_ensemble(args: argparse.Namespace) -> int:
             print(f"{b['n_omega']:8.5f} {b['pressure_lo']:5.2f}–{b['pressure_hi']:<5.2f} "
                   f"{b['mean']:8.4f} {b['stderr']:8.4f} {b['count']:4d}")
     done = sum(r["status"] == "completed" for r in runs)
-    print(f"{done}/{len(jobs)} runs completed; wrote {table} and {figure}")
-    return 0 if done == len(jobs) else 1
+    print(f"{done}/{len(paths)} runs completed; wrote {table} and {figure}")
+    return 0 if done == len(paths) else 1
 
 
 # --------------------------------------------------------------------------- entry point

@@ -126,6 +126,11 @@ class PackingModel:
             raise RuntimeError("core_particles are set but no mesh cell lies in a core")
         return n_omega, chi, j0
 
+    def close(self) -> None:
+        """Free the solver's PETSc objects (the model is unusable afterwards): the SNES
+        callbacks would otherwise keep the model, its mesh and communicator alive."""
+        self.solver.close()
+
     # -- state -------------------------------------------------------------------------------
     def _particle_of_dofs(self) -> np.ndarray:
         """Particle index of each local dof block (particles share no nodes)."""
@@ -210,7 +215,7 @@ class PackingModel:
         """Negative pivots of LDLᵀ of H + shift·M: a tiny mass-weighted shift lifts the
         rigid-body zero modes (rattlers, global translation) so only true instabilities
         count."""
-        return self.solver.inertia(shift=shift)[0]
+        return self.solver.state_factor(shift).inertia()[0]
 
     def observables(self) -> dict:
         """Network stress, φ, energies and contact statistics of the current state."""

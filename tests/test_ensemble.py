@@ -38,3 +38,61 @@ def test_binned_table_round_trips_as_plain_numbers(tmp_path):
     with open(write_binned(tmp_path / "e.csv", b)) as f:
         row = next(csv.DictReader(f))
     assert float(row["pressure_lo"]) == 0.0 and float(row["mean"]) == pytest.approx(0.25)
+
+
+@pytest.mark.parallel
+def test_groups_of_ranks_give_the_rows_of_serial_runs(tmp_path_factory):
+    # on 2 ranks: two groups of one rank, one member each; the rows must be those of the same
+    # runs made serially, to the last digit (the same computation on a one-rank communicator)
+    import dataclasses
+    from pathlib import Path
+
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.protocols.compression import compress
+    from hydrogel_dolfinx.protocols.ensemble import members, run_members
+    from hydrogel_dolfinx.protocols.stepping import CompressionControl
+    from hydrogel_dolfinx.storage.rundir import read_table
+
+    comm = MPI.COMM_WORLD
+    base = Path(comm.bcast(str(tmp_path_factory.mktemp("ens")) if comm.rank == 0 else None))
+    config = PackingConfig(n=2, n_omega=1 / 20, surface_spacing=0.1)
+    control = CompressionControl(target_pressure=None, target_phi=1.1, shear_eps=None)
+    todo = members(config, [("1/20", 1 / 20)], [1, 2], base / "groups")
+    status = run_members(todo, control, comm, ranks_per_run=1)
+    assert set(status.values()) == {"completed"} and len(status) == 2
+    checked = "ok"
+    if comm.rank == 0:
+        for m in todo:
+            ref = base / "serial" / m.path.name
+            compress(dataclasses.replace(m.config), control, ref, comm=MPI.COMM_SELF,
+                     progress=False, snapshots=(1.5, 1.73, 1.9, 2.1))
+            a, b = read_table(m.path / "compression.csv"), read_table(ref / "compression.csv")
+            same = len(a) == len(b) and all(
+                x[k] == y[k] or (x[k] != x[k] and y[k] != y[k])
+                for x, y in zip(a, b, strict=True) for k in x if not k.endswith("wall_s"))
+            if not same:
+                checked = f"{m.path.name}: rows differ from the serial run"
+    assert comm.bcast(checked, root=0) == "ok"
+    # an existing ensemble resumes: every member is at its target, nothing is redone
+    again = run_members(todo, control, comm, ranks_per_run=1)
+    assert set(again.values()) == {"completed"}
+
+
+def test_members_and_bad_group_sizes():
+    from pathlib import Path
+
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.protocols.ensemble import members, run_members
+    from hydrogel_dolfinx.protocols.stepping import CompressionControl
+
+    todo = members(PackingConfig(n=2), [("1/20", 0.05), ("1/133", 1 / 133)], [3, 4],
+                   Path("out"))
+    assert [(m.config.seed, m.config.n_omega) for m in todo] == [
+        (3, 0.05), (3, 1 / 133), (4, 0.05), (4, 1 / 133)]
+    assert todo[1].path == Path("out/n2_nomega1_133_seed3")
+    with pytest.raises(ValueError, match="ranks_per_run"):
+        run_members(todo, CompressionControl(), MPI.COMM_SELF, ranks_per_run=2)

@@ -74,11 +74,13 @@ def test_free_disk_swells_to_J0_from_dry_mesh(n_omega):
     m = StateProbe(u, n_omega, 0.0, j0).measurement()
     assert abs(m.mean_J - j0) < 1e-6 * j0
     assert abs(m.pressure) < 1e-8
-    # the translations are zero modes of H and of the residual of a free body, and the
-    # proximal shift uses the same lumped mass M: every step δ has tᵀM(H + λM)⁻¹... = 0, so
-    # the M-weighted mean displacement never moves (no flinging of the body), to round-off
+    # the translations t are zero modes of H and of the residual of a free body, and the
+    # proximal shift uses the same lumped mass M: every step δ has tᵀMδ = −tᵀg/λ = 0, so the
+    # M-weighted mean displacement never moves (no flinging of the body) but by the round-off
+    # of the direct solves: ε_mach κ ‖δ‖ per iteration, κ = λ_max/λ_min ≈ 360 here and ‖δ‖ ≤ 1,
+    # i.e. ≤ 1e-12 for each of the ≤ 30 iterations
     drift = _mass_weighted_mean(eq, u) - mean0
-    assert np.abs(drift).max() < 1e-12
+    assert result.iterations <= 30 and np.abs(drift).max() < 3e-11
     # a minimum: no negative eigenvalue beyond the rigid modes (tiny shift lifts those)
     negative, _, _ = eq.inertia(shift=1e-8)
     assert negative == 0

@@ -107,6 +107,7 @@ class StepModel:
 class Recorder:
     def __init__(self, rows):
         self.rows, self.accepted = rows, []
+        self.tangent = None  # no predictor: the affine start
 
     def accept(self, result, negative, iterations, wall, next_delta, step, rearranged=False):
         self.accepted.append((step, rearranged, next_delta))

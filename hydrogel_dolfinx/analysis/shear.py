@@ -30,10 +30,10 @@ from dataclasses import dataclass
 import numpy as np
 from petsc4py import PETSc
 
-from hydrogel_dolfinx.solver.linalg import ZERO_MODE_SHIFT, cholesky_solve
+from hydrogel_dolfinx.solver.linalg import ZERO_MODE_SHIFT
 
-__all__ = ["PackingStrain", "ShearResult", "shear_columns", "shear_modulus_linear",
-           "shear_modulus_step", "sheared_equilibrium"]
+__all__ = ["PackingStrain", "ShearResult", "affine_response", "shear_columns",
+           "shear_modulus_linear", "shear_modulus_step", "sheared_equilibrium"]
 
 
 @dataclass(frozen=True)
@@ -41,6 +41,7 @@ class ShearResult:
     mu: float
     shear_stress: float  # σ_s of the unsheared state (residual shear stress)
     iterations: int = 0  # SNES iterations of the re-equilibration (step route)
+    response: np.ndarray | None = None  # non-affine response per unit ε (linear route)
 
 
 class PackingStrain:
@@ -51,6 +52,7 @@ class PackingStrain:
         self.model = model
         self.solver = model.solver
         self._u0, self._box0 = model.get_state()
+        self._moved = False  # the model holds the state of construction (its Hessian is kept)
 
     def measurement(self):
         return self.model.probe.measurement()
@@ -59,13 +61,19 @@ class PackingStrain:
         self.model.set_state(self._u0, self._box0)
         if e != 0.0:
             self.model.deform_affine([1.0 + e, 1.0 - e])
+        self._moved = True
 
     def reset(self) -> None:
-        self.model.set_state(self._u0, self._box0)
+        if self._moved:
+            self.model.set_state(self._u0, self._box0)
+            self._moved = False
 
 
-def sheared_equilibrium(target, eps: float):
+def sheared_equilibrium(target, eps: float, response: np.ndarray | None = None):
     """Re-equilibrate ``target`` at the axial strain ε and restore it (also on failure).
+    With ``response`` (the linear route's non-affine response per unit ε, owned entries) the
+    solve starts from the affine strain plus ε times it, where admissible: Newton then only
+    corrects the second-order remainder.
 
     Returns ``(result, measurement, du)``: the SolveResult, the Measurement of the sheared
     equilibrium and its increment ``du = u(ε) − u(0)`` in the layout of ``u.x.array``
@@ -77,6 +85,8 @@ def sheared_equilibrium(target, eps: float):
     u0 = target.solver.u.x.array.copy()
     try:
         target.strain(eps)
+        if response is not None:
+            _add_response(target, eps * response)
         result = target.solver.solve()
         if not result.converged:
             raise RuntimeError(
@@ -89,11 +99,25 @@ def sheared_equilibrium(target, eps: float):
     return result, measurement, du
 
 
-def shear_modulus_step(target, eps: float = 1e-4) -> ShearResult:
-    """μ = Δσ_s/(2ε) after re-equilibrating at strain ε."""
+def _add_response(target, du: np.ndarray) -> None:
+    """u += du on the owned entries, kept only if the state stays admissible."""
+    u = target.solver.u
+    before = u.x.array.copy()
+    u.x.array[: du.size] += du
+    u.x.scatter_forward()
+    target.solver.refresh()
+    if not target.solver.admissible():
+        u.x.array[:] = before
+        target.solver.refresh()
+
+
+def shear_modulus_step(target, eps: float = 1e-4, response: np.ndarray | None = None
+                       ) -> ShearResult:
+    """μ = Δσ_s/(2ε) after re-equilibrating at strain ε (started from ``response``, see
+    :func:`sheared_equilibrium`)."""
     target.reset()
     s0 = target.measurement().shear_stress
-    result, sheared, _ = sheared_equilibrium(target, eps)
+    result, sheared, _ = sheared_equilibrium(target, eps, response)
     return ShearResult(mu=(sheared.shear_stress - s0) / (2.0 * eps), shear_stress=s0,
                        iterations=result.iterations)
 
@@ -108,12 +132,14 @@ def shear_columns(model, eps: float | None, shear_stress: float) -> dict:
                 "shear_stress": shear_stress}
     t0 = time.perf_counter()
     target = PackingStrain(model)
+    response = None
     try:
-        mu_linear = shear_modulus_linear(target).mu
+        linear = shear_modulus_linear(target)
+        mu_linear, response = linear.mu, linear.response
     except RuntimeError:  # the factorisation of H failed (FactorisationError)
         mu_linear = nan
-    try:
-        mu_step = shear_modulus_step(target, eps).mu
+    try:  # from the linear response: only the second-order remainder to correct
+        mu_step = shear_modulus_step(target, eps, response).mu
     except RuntimeError:  # the sheared state did not converge (e.g. a rearrangement)
         mu_step = nan
     return {"mu_step": mu_step, "mu_linear": mu_linear, "shear_stress": shear_stress,
@@ -124,24 +150,28 @@ def _residual_copy(solver) -> PETSc.Vec:
     return solver.assemble_residual().copy()
 
 
+def affine_response(solver, strain, h: float = 1e-6) -> PETSc.Vec:
+    """b = −dR/dε along an affine path ``strain(e)`` (state left strained): the right-hand
+    side of H w = b, whose solution is the non-affine response per unit ε. Central difference
+    at ``h`` (truncation O(h²) and round-off O(ε_mach/h), both ≪ 1e-6 relative)."""
+    strain(+h)
+    b = _residual_copy(solver)
+    strain(-h)
+    b.axpy(-1.0, solver.assemble_residual())
+    b.scale(-1.0 / (2.0 * h))
+    return b
+
+
 def shear_modulus_linear(target, h: float = 1e-6,
                          zero_mode_shift: float = ZERO_MODE_SHIFT) -> ShearResult:
     """μ from one solve with the equilibrium Hessian (see the module docstring)."""
     solver = target.solver
     target.reset()
     s0 = target.measurement().shear_stress
-    H = solver.assemble_hessian()
-    if zero_mode_shift > 0:  # rattlers and the global translation: keep H invertible
-        solver.add_mass_shift(H, zero_mode_shift)
+    # rattlers and the global translation: the shift keeps H invertible
+    factor = solver.state_factor(zero_mode_shift)
     try:
-        target.strain(+h)
-        r_plus = _residual_copy(solver)
-        target.strain(-h)
-        r_minus = _residual_copy(solver)
-        b = r_plus
-        b.axpy(-1.0, r_minus)
-        b.scale(-1.0 / (2.0 * h))  # −dR/dε
-        w = cholesky_solve(H, b)  # raises rather than return a non-finite response
+        w = factor.solve(affine_response(solver, target.strain, h))
         stresses = []
         for e in (+h, -h):
             target.strain(e)
@@ -152,9 +182,8 @@ def shear_modulus_linear(target, h: float = 1e-6,
             solver.refresh()
             stresses.append(target.measurement().shear_stress)
     finally:
-        H.destroy()
         target.reset()
     mu = (stresses[0] - stresses[1]) / (4.0 * h)
     if not np.isfinite(mu):
         raise RuntimeError("linear-response modulus is not finite")
-    return ShearResult(mu=mu, shear_stress=s0)
+    return ShearResult(mu=mu, shear_stress=s0, response=w.array_r.copy())

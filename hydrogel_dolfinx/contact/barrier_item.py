@@ -81,6 +81,10 @@ class BarrierItem:
     def n_nodes(self) -> int:
         return self.surface.n_nodes
 
+    def state_token(self) -> tuple:
+        """The item's state beyond u (the cell), for the minimiser's state key."""
+        return tuple(self.box)
+
     def set_box(self, box) -> None:
         self.box = np.array(box, dtype=float)
         self._refresh()

@@ -19,7 +19,7 @@ from hydrogel_dolfinx import neighbors
 from hydrogel_dolfinx.contact import node_pair as contact
 from hydrogel_dolfinx.contact import overlap
 from hydrogel_dolfinx.contact.node_pair import ContactLaw
-from hydrogel_dolfinx.contact.surface import Surface
+from hydrogel_dolfinx.contact.surface import PairBlocks, Surface
 from hydrogel_dolfinx.periodic import minimum_image
 
 __all__ = ["ContactItem"]
@@ -48,11 +48,16 @@ class ContactItem:
         self.rebuilds = 0
         self.pattern_version = 0  # changes with the pair set (the Hessian's couplings)
         self._penetrating = None
+        self._blocks = None  # (list, its PairBlocks)
 
     # -- state -------------------------------------------------------------------------------
     @property
     def n_nodes(self) -> int:
         return self.surface.n_nodes
+
+    def state_token(self) -> tuple:
+        """The item's state beyond u (the cell), for the minimiser's state key."""
+        return tuple(self.box)
 
     def set_box(self, box) -> None:
         self.box = np.array(box, dtype=float)
@@ -98,8 +103,11 @@ class ContactItem:
                                                       self.box))
 
     def add_jacobian(self, A: PETSc.Mat) -> None:
-        self.surface.add_hessian(A, *contact.hessian_coo(
-            self.law, self.x, self.nlist.pairs, self.box, index=self.surface.global_blocks))
+        # every listed pair, also those beyond rc (zeros): the matrix keeps its pattern
+        if self._blocks is None or self._blocks[0] is not self.nlist:
+            self._blocks = (self.nlist, PairBlocks(self.surface, self.nlist.pairs))
+        K = contact.hessian_blocks(self.law, self.x, self.nlist.pairs, self.box)
+        self._blocks[1].add(A, K)
 
     def insert_sparsity(self, pattern) -> None:
         self.surface.insert_pairs(pattern, self.nlist.pairs)

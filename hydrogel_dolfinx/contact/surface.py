@@ -24,7 +24,7 @@ from petsc4py import PETSc
 
 from hydrogel_dolfinx.geometry import particle_surface
 
-__all__ = ["Surface", "surface_nodes", "surface_rings"]
+__all__ = ["PairBlocks", "Surface", "surface_nodes", "surface_rings"]
 
 
 def surface_nodes(V: fem.FunctionSpace, mesh_data, n_particles: int):
@@ -153,3 +153,42 @@ class Surface:
         sorted_blocks = self.global_blocks[order]
         pos = np.minimum(np.searchsorted(sorted_blocks, glob), sorted_blocks.size - 1)
         return np.where(sorted_blocks[pos] == glob, order[pos], -1)
+
+
+class PairBlocks:
+    """The owned 2×2 blocks of a pair Hessian, laid out once per pair list.
+
+    A pair ``(i, j)`` with stiffness ``K`` contributes ``+K`` to blocks ``(i, i)``, ``(j, j)``
+    and ``−K`` to ``(i, j)``, ``(j, i)``. Which blocks those are, and where duplicates meet,
+    depends only on the pairs, so it is computed once per list; :meth:`add` then sums the
+    blocks with ``bincount`` and adds them to the matrix in one blocked call.
+    """
+
+    def __init__(self, surface: Surface, pairs: np.ndarray):
+        gb = surface.global_blocks
+        m = pairs.shape[0]
+        i, j = pairs[:, 0], pairs[:, 1]
+        rows, cols = gb[np.r_[i, j, i, j]], gb[np.r_[i, j, j, i]]
+        r0, r1 = surface.imap.local_range
+        own = (rows >= r0) & (rows < r1)
+        self._entry = np.flatnonzero(own)  # which of the 4m block entries are ours
+        self._pair = self._entry % max(m, 1)
+        self._sign = np.where(self._entry < 2 * m, 1.0, -1.0)
+        n = surface.imap.size_global
+        key = rows[own] * n + cols[own]
+        unique, self._slot = np.unique(key, return_inverse=True)
+        block_rows, self.indices = unique // n, (unique % n).astype(PETSc.IntType)
+        self.rowmap, starts = np.unique(block_rows, return_index=True)
+        self.indptr = np.r_[starts, unique.size].astype(PETSc.IntType)
+        self.rowmap = self.rowmap.astype(PETSc.IntType)
+        self.n_blocks = unique.size
+
+    def add(self, A: PETSc.Mat, K: np.ndarray) -> None:
+        """A += the pair blocks of stiffnesses ``K`` (M, 2, 2) (ADD_VALUES, owned rows)."""
+        if self.n_blocks == 0:
+            return
+        vals = (self._sign[:, None] * K[self._pair].reshape(-1, 4))
+        data = np.column_stack([np.bincount(self._slot, vals[:, c], self.n_blocks)
+                                for c in range(4)])
+        A.setValuesBlockedIJV(self.indptr, self.indices, data.ravel(),
+                              addv=PETSc.InsertMode.ADD_VALUES, rowmap=self.rowmap)

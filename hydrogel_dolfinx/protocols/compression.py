@@ -33,6 +33,7 @@ from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.parameters import ParameterError
 from hydrogel_dolfinx.protocols.relaxation import long_relax, relax
 from hydrogel_dolfinx.protocols.stepping import CompressionControl, StepController, reached
+from hydrogel_dolfinx.protocols.tangent import compression_tangent, predicted_start
 from hydrogel_dolfinx.solver.items import DomainError
 from hydrogel_dolfinx.storage.paraview import FieldWriter
 from hydrogel_dolfinx.storage.rundir import RunDirectory
@@ -69,8 +70,11 @@ class Recorder:
         self.pending = sorted(float(p) for p in snapshots
                               if snapshot_name(p) not in saved and float(p) > passed)
         self.bar = self._progress_bar() if progress and comm.rank == 0 else None
+        self.tangent = None  # the predictor of the last accepted state
         if rows:
             self._advance(rows[-1])
+            if control.predictor == "tangent":  # a resumed run: the same as it would have
+                self.tangent = compression_tangent(model)
 
     def _progress_bar(self):
         from tqdm import tqdm
@@ -99,6 +103,9 @@ class Recorder:
         row.update(snes_iterations=iterations, snes_reason=result.reason,
                    residual_norm=result.residual_norm, negative_eigenvalues=negative,
                    step_delta=step_used, rearrangement=int(rearranged), wall_s=wall)
+        # the tangent before μ's strain step: both reuse the state's factorised Hessian
+        self.tangent = (compression_tangent(model) if self.control.predictor == "tangent"
+                        else None)
         row.update(self._shear(row))
         rows.append(row)
         X, u = model.gather_state()
@@ -188,6 +195,7 @@ def _compression_step(model, controller: StepController, recorder: Recorder,
     t0 = time.perf_counter()
     s = math.exp(-step)
     model.deform_affine([s, s])
+    predicted_start(model, step, recorder.tangent)
     ok, result, negative, iterations = _minimum(model, control, long=False)
     rearranged = False
     if not ok and controller.at_branch_end(step) and not long_tried:
@@ -198,6 +206,7 @@ def _compression_step(model, controller: StepController, recorder: Recorder,
                      f"{control.rearrangement_iterations} iterations")
         model.set_state(u_prev, box_prev)
         model.deform_affine([s, s])
+        predicted_start(model, step, recorder.tangent)
         ok, result, negative, more = _minimum(model, control, long=True)
         iterations += more
         rearranged = ok
@@ -269,6 +278,7 @@ def compress(config: PackingConfig, control: CompressionControl, out, *, resume:
                 break
     finally:
         recorder.close()
+        model.close()
     run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))
     if status != "completed":
         raise RuntimeError(f"compression {status} at φ = {rows[-1]['phi']:.4f}")

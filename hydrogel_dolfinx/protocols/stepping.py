@@ -48,6 +48,9 @@ class CompressionControl:
                                          "branch: one long relaxation follows")
     rearrangement_iterations: int = parameter(400, "Newton iterations per phase of that "
                                               "relaxation (and of the first state's)")
+    predictor: str = parameter("tangent", "start of each step: tangent (affine map plus the "
+                               "first-order non-affine response) or affine", kind="str",
+                               choices=("tangent", "affine"))
 
     def __post_init__(self):
         if self.target_pressure is None and self.target_phi is None:
@@ -67,6 +70,9 @@ class CompressionControl:
             if int(getattr(self, name)) != getattr(self, name) or getattr(self, name) < 0:
                 raise ParameterError(name, f"{name} must be an integer >= 0, got "
                                      f"{getattr(self, name)!r}")
+        if self.predictor not in ("tangent", "affine"):
+            raise ParameterError("predictor", "predictor must be tangent or affine, got "
+                                 f"{self.predictor!r}")
         if not 0 < self.jamming_overlap < 0.2:
             raise ParameterError("jamming_overlap", "jamming_overlap must lie in (0, 0.2), "
                                  f"got {self.jamming_overlap!r}")

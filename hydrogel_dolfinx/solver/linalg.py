@@ -175,15 +175,16 @@ def add_scaled_diagonal(A: PETSc.Mat, diagonal: PETSc.Vec, scale: float,
 
 def definite_shift(solver: DirectSolver, A: PETSc.Mat, mass: PETSc.Vec, hint: float = 0.0,
                    ) -> float | None:
-    """Smallest extra λ (to a factor ~√10) making ``A + λM`` positive definite, with ``A``
-    left shifted by it and factorised; ``A`` must already be factorised by ``solver``.
+    """An extra λ making ``A + λM`` positive definite, small to a factor ~√10, with ``A`` left
+    shifted by it and factorised; ``A`` must already be factorised by ``solver``.
 
     Returns 0 if ``A`` is definite already, None if no λ up to where ``A + λM`` is
     diagonally dominant (1e6 × max A_ii/M_ii) removes the negative pivots — a pivot that
     cannot be the matrix's, so the caller fails cleanly instead of raising λ forever — or if a
-    factorisation fails. The search is a ×10 bracket from ``max(hint/4, 1e-8 scale)`` (the
-    previous correction, so it can also shrink) and one geometric bisection: just enough
-    shift keeps the step long along an unstable mode; more would only crawl off a saddle.
+    factorisation fails. The trials are ``hint/√10``, ``hint·√10`` (``hint`` the previous
+    correction: successive Newton iterates need similar shifts, and the first trial lets it
+    shrink), then ×10 each: one or two factorisations in the usual case. Just enough shift
+    keeps the step long along an unstable mode; more would only crawl off a saddle.
     """
     if solver.inertia()[0] == 0:
         return 0.0
@@ -202,23 +203,14 @@ def definite_shift(solver: DirectSolver, A: PETSc.Mat, mass: PETSc.Vec, hint: fl
             return None
         return solver.inertia()[0]
 
-    lo, hi = 0.0, max(0.25 * hint, 1e-8 * scale)
-    while (found := negatives(hi)) is None or found > 0:
-        if found is None or hi > 1e6 * scale:
+    trial = max(hint / np.sqrt(10.0), 1e-8 * scale)
+    growth = np.sqrt(10.0) if hint > 0 else 10.0
+    while (found := negatives(trial)) is None or found > 0:
+        if found is None or trial > 1e6 * scale:
             return None
-        lo, hi = hi, 10.0 * hi
-    if lo > 0:
-        mid = np.sqrt(lo * hi)
-        found = negatives(mid)
-        if found is None:
-            return None
-        if found > 0:
-            lo = mid
-        else:
-            hi = mid
-    if current != hi and negatives(hi) is None:
-        return None
-    return hi
+        trial *= growth
+        growth = 10.0
+    return trial
 
 
 def lowest_eigenpair(H: PETSc.Mat, mass: PETSc.Vec, tol: float = 1e-8

@@ -32,6 +32,7 @@ factorisation.
 
 from __future__ import annotations
 
+import hashlib
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass, field
@@ -122,6 +123,10 @@ class Equilibrium:
         self._A: PETSc.Mat | None = None
         self._pattern = None
         self.linear = linalg.DirectSolver(self.comm)
+        self.state_linear = linalg.DirectSolver(self.comm)  # H at a state, for its users
+        self._state = None  # (state key, shift, matrix) of the last state_factor
+        self._state_pattern = None
+        self.version = 0  # counts the states u has held (every refresh)
         self._snes_of: dict[int, PETSc.SNES] = {}
         self.shifts: list[float] = []
         self.negative_curvature_seen = 0  # phase-1 Jacobians that needed the inertia fix
@@ -147,6 +152,7 @@ class Equilibrium:
 
     def refresh(self) -> None:
         """Tell the items that ``u`` changed (call after editing ``u`` by hand)."""
+        self.version += 1
         for item in self.items:
             item.update(self.u)
 
@@ -316,6 +322,10 @@ class Equilibrium:
             snes.destroy()
         self._snes_of.clear()
         self.linear.destroy()
+        self.state_linear.destroy()
+        if self._state is not None:
+            self._state[2].destroy()
+            self._state = None
         if self._A is not None:
             self._A.destroy()
             self._A = None
@@ -377,15 +387,35 @@ class Equilibrium:
         )
 
     # -- stability of the current state --------------------------------------------------------
+    def state_factor(self, shift: float = linalg.ZERO_MODE_SHIFT) -> linalg.DirectSolver:
+        """The LDLᵀ of H + shift·M at the current u, made once per state: the inertia check,
+        the linear-response μ and the tangent predictor of one state share it. It holds that
+        state until the next call at another state (keep it to solve after moving u)."""
+        key = (self._state_key(), shift)
+        cached = self._state is not None and self._state[:2] == key
+        if self.comm.allreduce(cached, MPI.LAND):
+            return self.state_linear
+        A = self._state[2] if self._state is not None else None
+        if A is None or self._state_pattern != pattern_key(self.items):
+            if A is not None:
+                A.destroy()
+            A, self._state_pattern = self.create_matrix(), pattern_key(self.items)
+        self.assemble_hessian(A)
+        if shift > 0:
+            self.add_mass_shift(A, shift)
+        self._state = (*key, A)
+        self.state_linear.factorise(A)
+        return self.state_linear
+
+    def _state_key(self) -> tuple:
+        """What the Hessian depends on: u (this rank's entries) and the items' own state (e.g.
+        the periodic cell), so a state left and restored is recognised."""
+        digest = hashlib.blake2b(self.u.x.array.tobytes(), digest_size=16).digest()
+        return (digest, *(getattr(item, "state_token", lambda: None)() for item in self.items))
+
     def inertia(self, shift: float = 0.0) -> tuple[int, int, int]:
         """(negative, zero, positive) pivot counts of LDLᵀ of H + shift·M at the current u."""
-        A = self.assemble_hessian()
-        try:
-            if shift > 0:
-                self.add_mass_shift(A, shift)
-            return linalg.ldlt_inertia(A)
-        finally:
-            A.destroy()
+        return self.state_factor(shift).inertia()
 
     def lowest_mode(self, tol: float = 1e-8) -> tuple[float, PETSc.Vec]:
         """Lowest eigenpair of H v = λ M v at the current u (:func:`~.linalg.lowest_eigenpair`):
