@@ -99,27 +99,13 @@ def hairpin(seed=3, gap=0.15):
     return x, polygon((0, 0), 1.0, 62), rings, owner, np.array([7.1, 5.3])
 
 
-def oracle_energy(found, x, rings, box, w, dhat):
-    """The barrier energy of the raw pairs ``found`` (vertex, edge, d, image), by hand:
-    κ Σ_v w_v [Σ_e b(d(v, e)) − Σ_u b(|v − u|)], the second sum over the nodes u whose two
-    edges are both among v's pairs of that image (the node each pair of edges shares)."""
-    edges = np.concatenate([np.c_[r, np.roll(r, -1)] for r in rings])
-    total = sum(w[v] * KAPPA * barrier(d, dhat)[0] for v, _, d, _ in found)
-    ends: dict[tuple, int] = {}
-    for v, e, _, img in found:
-        for u in edges[e]:
-            ends[(v, int(u), img)] = ends.get((v, int(u), img), 0) + 1
-    for (v, u, img), count in ends.items():
-        if count == 2:
-            r = np.linalg.norm(x[v] - x[u] - np.multiply(img, box))
-            total -= w[v] * KAPPA * barrier(r, dhat)[0]
-    return float(total)
-
-
-def polygon_distance(p, poly):
-    """Distance from point p to the closed polygon ``poly`` (its boundary)."""
-    a, b = poly, np.roll(poly, -1, axis=0)
-    return float(point_edge_distance(np.broadcast_to(p, a.shape), a, b).min())
+def oracle_energy(found, w, dhat):
+    """κ Σ w_v b(d) over the raw pairs ``found``: the plain pair sum."""
+    if not found:
+        return 0.0
+    v = np.array([f[0] for f in found])
+    d = np.array([f[2] for f in found])
+    return float(np.sum(w[v] * KAPPA * barrier(d, dhat)[0]))
 
 
 # ---------------------------------------------------------------- ipctk facts the module uses
@@ -217,33 +203,8 @@ def assert_matches_oracle(pb, found, x, rest, rings, box, dhat):
     d_or = {(v, e): s for v, e, s, _ in found}
     np.testing.assert_allclose(pb.active_distances(),
                                [d_or[tuple(p)] for p in got.tolist()], rtol=1e-12)
-    energy = oracle_energy(found, x, rings, box, hand_weights(rest, rings), dhat)
+    energy = oracle_energy(found, hand_weights(rest, rings), dhat)
     assert energy > 0 and pb.energy() == pytest.approx(energy, rel=1e-11)
-
-
-def test_energy_is_that_of_the_distance_to_other_convex_particles():
-    """For convex particles the pair sum with its node correction is exactly
-    κ Σ_v w_v Σ_P b(dist(v, ∂P)): each vertex feels the distance to every other particle's
-    surface (each image), once — no double count where its closest point is a node."""
-    rng = np.random.default_rng(8)
-    n, dhat = 24, 0.1
-    x, rest, rings, owner, box, _ = lattice_packing(1, n=n)
-    x = np.vstack([polygon(x[r].mean(axis=0), 0.63, n, rng.uniform(0, 2 * np.pi))
-                   for r in rings])  # regular polygons: strictly convex
-    pb = PeriodicBarrier(rest, rings, owner, BarrierLaw(dhat, KAPPA), skin=0.02)
-    pb.update(x, box)
-    w = hand_weights(rest, rings)
-    shifts = [np.array([i, j]) * box for i in range(-5, 6) for j in range(-5, 6)]
-    expected = 0.0
-    for v in range(len(x)):
-        for k, r in enumerate(rings):
-            if k == owner[v]:
-                continue
-            for s in shifts:
-                d = polygon_distance(x[v], x[r] + s)
-                if d < dhat:
-                    expected += w[v] * KAPPA * barrier(d, dhat)[0]
-    assert expected > 0 and pb.energy() == pytest.approx(expected, rel=1e-11)
 
 
 @pytest.mark.parametrize("seed", [0, 1])
@@ -341,26 +302,6 @@ def test_folded_surface_has_the_self_contact_energy():
     assert pb.energy() == pytest.approx(pb.weights[0] * KAPPA * barrier(dhat / 2, dhat)[0],
                                         rel=1e-12)
     assert not pb.intersecting()
-
-
-def test_sliding_circles_feel_only_their_geometry():
-    """Two touching 40-gons, one turned by φ over one node period: the energy follows the
-    distance-based energy at every φ (its variation is the polygons' own gap changing), and is
-    smooth; without the node correction it would vary by ±40 % more at the nodes."""
-    n, dhat = 40, 0.1
-    rest = np.vstack([polygon((0, 0), 0.5, n), polygon((0, 0), 0.5, n)])
-    rings, owner = rings_of([n, n])
-    w = hand_weights(rest, rings)
-    got, ideal = [], []
-    for phase in np.linspace(0.0, 2 * np.pi / n, 21):
-        x = np.vstack([polygon((3, 3), 1.0, n), polygon((5.03, 3), 1.0, n, phase)])
-        pb = PeriodicBarrier(rest, rings, owner, BarrierLaw(dhat, KAPPA), skin=0.0)
-        pb.update(x, [20.0, 20.0])
-        got.append(pb.energy())
-        ideal.append(sum(w[v] * KAPPA * barrier(polygon_distance(x[v], x[rings[1 - owner[v]]]),
-                                                dhat)[0] for v in range(2 * n)))
-    np.testing.assert_allclose(got, ideal, rtol=1e-11)
-    assert np.abs(np.diff(got, 2)).max() < 0.05 * np.mean(got)  # no kinks or jumps
 
 
 # ---------------------------------------------------------------- derivatives
@@ -488,7 +429,14 @@ def test_stale_candidates_within_half_skin_are_exact():
     y[7, 0] += 0.51 * skin
     pb.update(y, box)
     assert pb.rebuilds == 2
-    pb.update(y, box * 0.999)  # the cell changed (compression)
+    # a change of the cell moves the images (and the shifted originals): a small one keeps the
+    # list, exact as before; one that moves some image by more than skin/2 rebuilds it
+    small = box * (1 + 0.2 * skin / (3 * box.max()))
+    pb.update(y, small)
+    fresh = PeriodicBarrier(rest, rings, owner, BarrierLaw(0.1, KAPPA), skin=skin)
+    fresh.update(y, small)
+    assert pb.rebuilds == 2 and pb.energy() == pytest.approx(fresh.energy(), rel=1e-12)
+    pb.update(y, box * 0.98)
     assert pb.rebuilds == 3
 
 

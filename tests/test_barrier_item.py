@@ -168,17 +168,48 @@ def test_a_step_into_another_particle_is_cut_before_contact():
         assert not model.solver.admissible() and model.solver.energy() == np.inf
 
 
-def test_compression_never_accepts_an_intersecting_state(tmp_path):
-    rows = compress(CONFIG, CompressionControl(target_pressure=1.0), tmp_path / "run",
-                    comm=MPI.COMM_SELF, progress=False)
-    assert rows[-1]["pressure"] >= 1.0
+@pytest.fixture(scope="module")
+def barrier_run(tmp_path_factory):
+    """A barrier compression to φ = 1.3 (files only: tests copy or read it)."""
+    out = tmp_path_factory.mktemp("barrier") / "run"
+    compress(CONFIG, CompressionControl(target_pressure=None, target_phi=1.3, shear_eps=None),
+             out, comm=MPI.COMM_SELF, progress=False)
+    return out
+
+
+def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
+    import shutil
+
+    from hydrogel_dolfinx.storage.rundir import read_table
+
+    run = tmp_path / "run"
+    shutil.copytree(barrier_run, run)
+    before = read_table(run / "compression.csv")
+    # resumed and extended: the rows already there stay, the new ones follow
+    rows = compress(CONFIG, CompressionControl(target_pressure=None, target_phi=1.4,
+                                               shear_eps=None),
+                    run, comm=MPI.COMM_SELF, progress=False, resume=True)
+    assert rows[-1]["phi"] >= 1.4 and len(rows) > len(before)
+    assert [r["phi"] for r in rows[: len(before)]] == [r["phi"] for r in before]
     assert all(r["snes_reason"] > 0 and r["negative_eigenvalues"] == 0 for r in rows)
     assert all(r["min_gap_over_dhat"] > 0 for r in rows)
-    model = PackingModel.from_run(tmp_path / "run", comm=MPI.COMM_SELF)
+    model = PackingModel.from_run(run, comm=MPI.COMM_SELF)
     assert model.solver.admissible()  # the saved state: no surfaces crossing
-    # the node-pair law at the same Π leaves a skin of ~0.2 of the cell (R = 0.6); the barrier
-    # only gaps below d̂ = 0.05 and the voids not yet filled at Π = 1
+    # the node-pair law at this φ leaves a skin of ~0.2 of the cell (R = 0.6); the barrier
+    # only gaps below d̂ = 0.05 and the voids not yet filled
     assert rows[-1]["skin_fraction"] < 0.1
+
+
+def test_state_analysis_works_on_a_barrier_state(barrier_run):
+    from hydrogel_dolfinx.analysis.state import analyse_state, summary
+
+    model = PackingModel.from_run(barrier_run, comm=MPI.COMM_SELF)
+    a = analyse_state(model, 1e-4)
+    s = summary(a)
+    # the facet network joins particles in contact, and the identities hold as for node pairs
+    assert len(a.facets) > 0 and {f.particles for f in a.facets} <= model.contact.contacts()
+    assert s["pressure_particles"] == pytest.approx(s["pressure"], rel=1e-10)
+    assert a.delaunay["mean_area"] == pytest.approx(1.0, abs=1e-9)
 
 
 def test_bad_barrier_input_names_the_parameter():
@@ -207,3 +238,4 @@ def test_a_start_that_intersects_is_refused(tmp_path, monkeypatch):
     with pytest.raises(ParameterError, match="jamming_overlap"):
         compress(CONFIG, CompressionControl(target_pressure=1.0), tmp_path / "run",
                  comm=MPI.COMM_SELF, progress=False)
+

@@ -3,32 +3,35 @@ r"""Sharp point–edge barrier contact in a periodic rectangular cell (pure nump
 Model
 -----
 The surface of particle ``k`` is the closed polygon (ring) through its surface vertices. Every
-surface vertex ``v`` interacts with the surface edges ``e`` (of other particles, of periodic
+surface vertex ``v`` interacts with every surface edge ``e`` (of other particles, of periodic
 images, and of its own particle except the edges near ``v`` along the ring, see
-*Self-contact*) through the IPC log barrier on the point–edge distance:
+*Self-contact*) through the IPC log barrier on the point–edge distance ``d = d(v, e)``:
 
-    E = kappa * sum_v w_v [ sum_{e: d(v,e) < dhat} b(d(v, e))  -  sum_{u in N_v} b(|v - u|) ],
+    E = sum_{(v, e): d < dhat}  w_v * kappa * b(d),
     b(d)   = -(d - dhat)^2 ln(d / dhat)                          (0 < d < dhat; 0 beyond),
     b'(d)  = -2 (d - dhat) ln(d / dhat) - (d - dhat)^2 / d,
     b''(d) = -2 ln(d / dhat) - 4 (d - dhat) / d + (d - dhat)^2 / d^2,
 
 ``w_v = (|X_v - X_prev| + |X_next - X_v|) / 2`` the surface length vertex ``v`` represents, from
-the REST (dry) positions ``X``, ``dhat`` and ``kappa`` from :class:`BarrierLaw`. ``N_v`` are the
-nodes ``u`` both of whose edges are among ``v``'s pairs (candidates): the *node correction*.
-Two edges that share ``u`` both measure ``|v - u|`` when ``v``'s closest point on them is ``u``,
-so the plain pair sum counts that contact twice (the sum over all vertex–edge pairs that ipctk's
-``IPC`` collision set computes); subtracting each shared node once leaves, for a vertex facing
-a convex surface, exactly ``w_v kappa b(dist(v, surface))`` — the distance to the surface,
-once (a test checks it against brute-force polygon distances). Without it the energy of a
-vertex at a fixed gap varies by up to 2.6 × as it slides past the nodes of a flat surface
-(``dhat = 0.1``, spacing 0.2), an artificial friction. Every term switches on or off only at
-``dhat``, where ``b`` vanishes with its first two derivatives, and the point–edge distance is C^1
-across its closest-feature changes, so ``E`` is C^1 (C^2 away from those changes): Newton's
-method works on it. (Two alternatives were probed and rejected: ipctk's ``IMPROVED_MAX_APPROX``
-set drops to 0 × the energy above a node of a flat surface, and its ``OGC`` set, which keeps
-only mutually feasible vertex–vertex contacts, jumps by ~15 % between neighbouring positions of
-two touching circles — a discontinuous energy, on which the line search stalled.)
-``b`` is C^2 at ``dhat`` and ``+inf`` at contact.
+the REST (dry) positions ``X``, ``dhat`` and ``kappa`` from :class:`BarrierLaw`. ``b`` is C^2 at
+``dhat`` and ``+inf`` at contact, and the point–edge distance is C^1 across its closest-feature
+changes, so ``E`` is C^1 (C^2 away from them).
+
+*The plain pair sum and its discretisation error.* Two edges that share a node ``u`` both
+measure ``|v - u|`` when ``v``'s closest point on them is ``u``, so the sum counts such a contact
+twice: a vertex at a fixed gap ``d`` above a flat surface of node spacing ``h`` has between 1 and
+2.6 × ``w kappa b(d)`` as it slides past a node (probe: ``dhat = 0.1``, ``h = 0.2``,
+``d = 0.05``), within a lateral window of ``sqrt(dhat^2 - d^2)`` of each node. That is a ripple
+of the energy along the surface — tangential forces, a friction of the discretisation — whose
+share of a contact's positions, and whose work per node passed against the normal load, are
+both O(dhat/h): it vanishes in the model's limit dhat → 0 at fixed h, which the studies
+extrapolate to. Three ways to remove it were tried and rejected: ipctk's ``OGC`` collision set
+(mutually feasible closest features) makes ``E`` discontinuous — it jumps by ~15 % between
+neighbouring positions of two touching circles, and Newton's line search stalled on it; its
+``IMPROVED_MAX_APPROX`` set drops to 0 × above a node of a flat surface; and subtracting each
+node shared by two counted edges once (exact for flat and convex surfaces) leaves
+``-b(|v - u|)`` uncompensated at concave nodes, a strongly concave energy on which the
+inertia-controlled Newton needed shifts of 1e3–1e4 and stopped at its iteration limit.
 
 How ``ipctk`` (1.6.1) computes exactly this (probed; the tests check each fact)
 ------------------------------------------------------------------------------
@@ -52,10 +55,7 @@ How ``ipctk`` (1.6.1) computes exactly this (probed; the tests check each fact)
   pair with the weights of all pairs that produced them added. Hence with ``vertex_areas = w``
   (ipctk's barycentric area: exactly ``w_v`` for a ring) and stiffness ``2 kappa``::
 
-      E_ipctk = sum_c (2 kappa) weight_c bt(d_c^2, dhat^2) = kappa sum_(v,e) w_v b(d),
-
-  the first sum above; the node correction (numpy, the same formulas as the node-pair law's
-  pair terms) is subtracted from energy, gradient and Hessian.
+      E_ipctk = sum_c (2 kappa) weight_c bt(d_c^2, dhat^2) = kappa sum_(v,e) w_v b(d).
 
 Periodic images
 ---------------
@@ -408,13 +408,14 @@ class PeriodicBarrier:
     # ------------------------------------------------------------------ rebuild / update
 
     def needs_rebuild(self, x: ArrayLike, box: ArrayLike) -> bool:
-        """True before the first build, if the box changed, or ``max |x - x_ref| > skin/2``."""
+        """True before the first build, or if a collision vertex (an original or an image, so
+        a change of the cell counts too) moved by more than ``skin/2`` since then."""
         x = _as_points(x, self.n, "x")
         box = validate_box(box)
-        if self._ref is None or not np.array_equal(box, self._box):
+        if self._ref is None:
             return True
-        dx = x - self._ref
-        return bool(np.einsum("ij,ij->i", dx, dx).max(initial=0.0) > 0.25 * self.skin**2)
+        dy = self._collision_positions(x + self._lattice * box, box) - self._yc_ref
+        return bool(np.einsum("ij,ij->i", dy, dy).max(initial=0.0) > 0.25 * self.skin**2)
 
     def _rebuild(self, x: NDArray[np.float64], box: NDArray[np.float64]) -> None:
         """Per-particle lattice shifts, ghost images, collision mesh and filtered candidates."""
@@ -430,6 +431,7 @@ class PeriodicBarrier:
         self._ccd_mesh = _collision_mesh(self._mesh.rest_positions, self._cedges,
                                          self._ccd_filter)
         yc = self._collision_positions(y, box)
+        self._yc_ref = yc.copy()
         cand = ipctk.Candidates()
         cand.build(self._mesh, yc, 0.5 * delta)
         ev = cand.ev_candidates
@@ -438,7 +440,6 @@ class PeriodicBarrier:
         if not keep.all():
             cand.ev_candidates = [c for c, kp in zip(ev, keep, strict=True) if kp]
         self._cand, self._ce, self._cv = cand, ids[keep, 0], ids[keep, 1]
-        self._nodes = self._node_pairs()
         self._ref, self._box = x.copy(), box.copy()
         self._pairs = self._coupling()
         self.rebuilds += 1
@@ -454,54 +455,10 @@ class PeriodicBarrier:
     ) -> NDArray[np.float64]:
         return np.asfortranarray(y[self._map] + self._img * box)
 
-    def _node_pairs(self) -> NDArray[np.int64]:
-        """(vertex, node) collision-vertex pairs of the node correction: a node both of whose
-        edges are candidates of the vertex."""
-        ends = self._cedges[self._ce]
-        pairs = np.concatenate([np.c_[self._cv, ends[:, 0]], np.c_[self._cv, ends[:, 1]]])
-        pairs, count = np.unique(pairs, axis=0, return_counts=True)
-        return pairs[count == 2].reshape(-1, 2)
-
-    def _node_terms(self):
-        """Per node pair: separation ``y_v − y_u`` (P, 2), distance, ``w_v κ (b, b', b'')``."""
-        v, u = self._nodes.T
-        d = self._yc[v] - self._yc[u]
-        r = np.sqrt(np.einsum("ij,ij->i", d, d))
-        scale = self.law.stiffness * self.weights[self._map[v]]
-        b, db, d2b = barrier(r, self.law.dhat)
-        return d, r, scale * b, scale * db, scale * d2b
-
-    def _node_gradient(self) -> NDArray[np.float64]:
-        """d(node correction)/dy in collision numbering (Nc, 2)."""
-        d, r, _, db, _ = self._node_terms()
-        f = np.divide(db, r, out=np.zeros_like(r), where=r > 0)[:, None] * d
-        v, u = self._nodes.T
-        n = self._yc.shape[0]
-        return np.stack([np.bincount(v, f[:, c], n) - np.bincount(u, f[:, c], n)
-                         for c in range(2)], axis=1)
-
-    def _node_hessian(self) -> sp.coo_matrix:
-        """Hessian of the node correction in collision numbering: ±K blocks per pair,
-        K = b'' n n^T + (b'/r)(I − n n^T)."""
-        d, r, _, db, d2b = self._node_terms()
-        rinv = np.divide(1.0, r, out=np.zeros_like(r), where=r > 0)
-        nn = (d * rinv[:, None])[:, :, None] * (d * rinv[:, None])[:, None, :]
-        K = d2b[:, None, None] * nn + (db * rinv)[:, None, None] * (np.eye(2) - nn)
-        v, u = self._nodes.T
-        dv, du = 2 * v[:, None] + np.arange(2), 2 * u[:, None] + np.arange(2)
-        blocks = ((dv, dv, K), (du, du, K), (dv, du, -K), (du, dv, -K))
-        rows = np.concatenate([np.broadcast_to(a[:, :, None], K.shape).ravel()
-                               for a, _, _ in blocks])
-        cols = np.concatenate([np.broadcast_to(b[:, None, :], K.shape).ravel()
-                               for _, b, _ in blocks])
-        vals = np.concatenate([k.ravel() for _, _, k in blocks])
-        n = 2 * self._yc.shape[0]
-        return sp.coo_matrix((vals, (rows, cols)), shape=(n, n))
-
     def _collision_gradient(self) -> NDArray[np.float64]:
         with serial_ipctk():
             gc = self._potential.gradient(self._collisions, self._mesh, self._yc)
-        return np.asarray(gc).reshape(-1, 2) - self._node_gradient()
+        return np.asarray(gc).reshape(-1, 2)
 
     def _coupling(self) -> NDArray[np.int64]:
         a, b = self._map[self._cedges[self._ce]].T
@@ -519,10 +476,7 @@ class PeriodicBarrier:
             self._rebuild(x, box)
         self._x = x.copy()
         self._yc = self._collision_positions(x + self._lattice * box, box)
-        self._collisions = ipctk.NormalCollisions()
-        self._collisions.use_area_weighting = True
-        self._collisions.collision_set_type = ipctk.NormalCollisions.IPC
-        self._collisions.build(self._cand, self._mesh, self._yc, self.law.dhat)
+        self._built = None  # the collision set, made when a derivative needs it
         cedge = self._cedges[self._ce]
         yc = self._yc
         self._dist = point_edge_distance(yc[self._cv], yc[cedge[:, 0]], yc[cedge[:, 1]])
@@ -531,14 +485,24 @@ class PeriodicBarrier:
         if self._x is None:
             raise RuntimeError("call update(x, box) first")
 
+    @property
+    def _collisions(self) -> ipctk.NormalCollisions:
+        if self._built is None:
+            self._built = ipctk.NormalCollisions()
+            self._built.use_area_weighting = True
+            self._built.collision_set_type = ipctk.NormalCollisions.IPC
+            self._built.build(self._cand, self._mesh, self._yc, self.law.dhat)
+        return self._built
+
     # ------------------------------------------------------------------ energy and derivatives
 
     def energy(self) -> float:
-        """The energy of the module docstring at the last :meth:`update`."""
+        """The energy of the module docstring at the last :meth:`update`: the candidates'
+        distances summed directly, which is what ipctk's potential sums over its collision set
+        (merged vertex–vertex pairs included) without a Python call per pair."""
         self._check()
-        with serial_ipctk():
-            pairs = float(self._potential(self._collisions, self._mesh, self._yc))
-        return pairs - float(self._node_terms()[2].sum())
+        w = self.weights[self._map[self._cv]]
+        return self.law.stiffness * float(w @ barrier(self._dist, self.law.dhat)[0])
 
     def gradient(self) -> NDArray[np.float64]:
         """``dE/dx`` (n, 2) in the original numbering: ``g = D^T g_c``."""
@@ -553,7 +517,7 @@ class PeriodicBarrier:
             hc = self._potential.hessian(
                 self._collisions, self._mesh, self._yc, ipctk.PSDProjectionMethod.NONE
             )
-        hc = sp.coo_matrix(sp.csr_matrix(hc) - self._node_hessian().tocsr())
+        hc = sp.coo_matrix(hc)
         rows = 2 * self._map[hc.row // 2] + hc.row % 2
         cols = 2 * self._map[hc.col // 2] + hc.col % 2
         return sp.csr_matrix((hc.data, (rows, cols)), shape=(2 * self.n, 2 * self.n))
