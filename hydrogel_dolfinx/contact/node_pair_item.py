@@ -48,7 +48,7 @@ class ContactItem:
         self.rebuilds = 0
         self.pattern_version = 0  # changes with the pair set (the Hessian's couplings)
         self._penetrating = None
-        self._blocks = None  # (list, its PairBlocks)
+        self._blocks = None  # (pattern_version, the PairBlocks of that pair set)
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -104,8 +104,8 @@ class ContactItem:
 
     def add_jacobian(self, A: PETSc.Mat) -> None:
         # every listed pair, also those beyond rc (zeros): the matrix keeps its pattern
-        if self._blocks is None or self._blocks[0] is not self.nlist:
-            self._blocks = (self.nlist, PairBlocks(self.surface, self.nlist.pairs))
+        if self._blocks is None or self._blocks[0] != self.pattern_version:
+            self._blocks = (self.pattern_version, PairBlocks(self.surface, self.nlist.pairs))
         K = contact.hessian_blocks(self.law, self.x, self.nlist.pairs, self.box)
         self._blocks[1].add(A, K)
 

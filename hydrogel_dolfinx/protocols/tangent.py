@@ -10,8 +10,9 @@ the same kind of solve as the linear-response μ (with the same factorisation of
 Hessian). A step δ then starts from ``affine(δ) + δ w`` instead of the affine map alone; Newton
 only corrects the second-order remainder. Where the branch is about to end (a soft mode, a
 contact about to open) the prediction can overshoot: the start must be admissible (inside the
-J > 1 domain, no interpenetration), else its non-affine part is halved, and dropped after a
-few halvings — the affine start of the plain protocol.
+J > 1 domain, no interpenetration) and closer to equilibrium than the affine start (a smaller
+residual), else its non-affine part is halved, and dropped after a few halvings — the affine
+start of the plain protocol.
 """
 
 from __future__ import annotations
@@ -56,18 +57,23 @@ def compression_tangent(model, h: float = 1e-6) -> np.ndarray:
 
 def predicted_start(model, step: float, w: np.ndarray | None, halvings: int = 3) -> float:
     """Add ``fraction · step · w`` to the (already compressed) state, with the largest
-    fraction of 1, 1/2, ... (``halvings`` times) whose state is admissible; returns the
-    fraction used (0: the affine start)."""
+    fraction of 1, 1/2, ... (``halvings`` times) whose state is admissible and has a smaller
+    residual than the affine start; returns the fraction used (0: the affine start, kept).
+
+    The residual test guards against the linear response along a soft mode, which can be
+    far larger than the true one (near jamming, or with a stiff contact) and would start
+    Newton farther from the equilibrium than the affine map."""
     if w is None:
         return 0.0
     u0 = model.u.x.array.copy()
+    affine = model.solver.assemble_residual().norm()
     n_own = w.size
     for k in range(halvings + 1):
         fraction = 0.5**k
         u = u0.copy()
         u[:n_own] += fraction * step * w
         model.set_state(u, model.box)
-        if model.solver.admissible():
+        if model.solver.admissible() and model.solver.assemble_residual().norm() < affine:
             return fraction
     model.set_state(u0, model.box)
     return 0.0

@@ -1,0 +1,254 @@
+"""The skin-free limit: the barrier contact as d̂ → 0 and h → 0, beside the node-pair law.
+
+16 particles (n = 4), NΩ = 1/133 and 1/20, the same seeds for every variant, compressed from
+free swelling to Π = 10 NkT with μ at every state:
+
+* node pairs (the paper's law, R = 0.6) on the default mesh (h = 0.07);
+* the barrier on the default mesh for d̂ = 0.1, 0.03, 0.01 (and 0.003 where it runs);
+* the barrier at the smallest d̂ on the finer meshes h = 0.05 and 0.035.
+
+Per variant and NΩ: μ(Π) binned in 1-NkT bins over the tangent states (mean ± s.e. over the
+states of all seeds), Π(φ) against the monolith, the skin fraction 1 − A_gel/A_cell, the
+contact layer's own stress and energy against the network's, Newton iterations per accepted
+step and wall time per run. The skin-free μ(Π) is the extrapolation of the barrier's bins to
+d̂ = 0 (weighted least squares, linear in d̂, over the d̂ that reached the bin).
+
+    python benchmarks/contact_models.py [--seeds 1-6] [--workers 2] [--only NAME,...]
+    python benchmarks/contact_models.py --report-only
+
+Every run is a ``hydrogel-dolfinx compress`` process in ``output/contact_models/runs``
+(resumable); the raw results kept are the per-state columns the report uses
+(``benchmarks/data/contact_models.json``).
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import harness
+import numpy as np
+
+NAME = "contact_models"
+OUT = harness.OUTPUT / NAME
+N_SIDE = 4
+TARGET = 10.0
+N_OMEGAS = ("1/133", "1/20")
+# name: (extra command-line options, label)
+VARIANTS = {
+    "node_pair": ([], "node pairs, R = 0.6"),
+    "barrier_0.1": (["--contact", "barrier", "--barrier-width", "0.1"], "barrier, d̂ = 0.1"),
+    "barrier_0.03": (["--contact", "barrier", "--barrier-width", "0.03"], "barrier, d̂ = 0.03"),
+    "barrier_0.01": (["--contact", "barrier", "--barrier-width", "0.01"], "barrier, d̂ = 0.01"),
+    "barrier_0.003": (["--contact", "barrier", "--barrier-width", "0.003"],
+                      "barrier, d̂ = 0.003"),
+    "barrier_0.01_h0.05": (["--contact", "barrier", "--barrier-width", "0.01",
+                            "--resolution", "fine"], "barrier, d̂ = 0.01, h = 0.05"),
+    "barrier_0.01_h0.035": (["--contact", "barrier", "--barrier-width", "0.01",
+                             "--resolution", "accurate"], "barrier, d̂ = 0.01, h = 0.035"),
+}
+COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin_fraction",
+           "energy_elastic", "energy_contact", "pressure_contact", "snes_iterations",
+           "rearrangement", "negative_eigenvalues", "max_stretch_ratio", "wall_s",
+           "shear_wall_s", "n_contacts")
+
+
+def _dhat(name: str) -> float | None:
+    return float(name.split("_")[1]) if name.startswith("barrier") else None
+
+
+def _run_name(variant: str, n_omega: str, seed: int) -> str:
+    return f"{variant}_nomega{n_omega.replace('/', '_')}_seed{seed}"
+
+
+def run(args) -> None:
+    from concurrent.futures import ThreadPoolExecutor
+
+    from hydrogel_dolfinx.cli import parse_seeds
+    from hydrogel_dolfinx.protocols.ensemble import launch
+
+    seeds = parse_seeds(args.seeds)
+    names = args.only.split(",") if args.only else list(VARIANTS)
+    jobs = [(v, w, s) for s in seeds for w in N_OMEGAS for v in names]
+
+    def one(job):
+        variant, n_omega, seed = job
+        return launch(OUT / "runs", N_SIDE, n_omega, seed, TARGET,
+                      name=_run_name(variant, n_omega, seed),
+                      extra=[*VARIANTS[variant][0], "--snapshots", "1.5,1.9,2.1"])
+
+    with ThreadPoolExecutor(args.workers) as pool:
+        paths = list(pool.map(one, jobs))
+    harness.check_runs(paths)
+    data = harness.read_data(NAME, required=False) or {"runs": {}}
+    for (variant, n_omega, seed), path in zip(jobs, paths, strict=True):
+        data["runs"][path.name] = _collect(path, variant, n_omega, seed)
+    harness.write_data(NAME, data)
+
+
+def _collect(path: Path, variant: str, n_omega: str, seed: int) -> dict:
+    from hydrogel_dolfinx.analysis.statistics import load_run
+
+    r = load_run(path)
+    cols = r["columns"]
+    return {"variant": variant, "n_omega": n_omega, "seed": seed, "status": r["status"],
+            "wall_s": r["info"].get("wall_s"), "dofs": r["info"].get("mesh", {}).get("dofs"),
+            "columns": {k: cols[k].tolist() for k in COLUMNS if k in cols}}
+
+
+# -- the report ------------------------------------------------------------------------------
+def _states(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
+    """(Π, value) of the tangent states of ``runs`` (for μ) or of all states."""
+    P, V = [], []
+    for r in runs:
+        c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
+        keep = harness.tangent(c["mu_linear"], c["mu_step"]) if key == "mu_linear" else \
+            np.isfinite(c[key])
+        P.append(c["pressure"][keep])
+        V.append(c[key][keep])
+    return (np.concatenate(P), np.concatenate(V)) if P else (np.zeros(0), np.zeros(0))
+
+
+def _binned(runs: list[dict], key: str, edges: np.ndarray) -> list[tuple[float, float, int]]:
+    P, V = _states(runs, key)
+    out = []
+    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
+        v = V[(P >= lo) & (P < hi)]
+        se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
+        out.append((float(v.mean()) if v.size else float("nan"), se, int(v.size)))
+    return out
+
+
+def _at_target(run: dict, key: str) -> float:
+    """``key`` at Π = 10 (linear in Π between the two states around it; nan short of it)."""
+    c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in run["columns"].items()}
+    P, V = c["pressure"], c[key]
+    if P.size == 0 or P.max() < TARGET:
+        return float("nan")
+    i = int(np.argmax(P >= TARGET))
+    if i == 0:
+        return float(V[0])
+    t = (TARGET - P[i - 1]) / (P[i] - P[i - 1])
+    return float(V[i - 1] + t * (V[i] - V[i - 1]))
+
+
+def _mean_se(x) -> str:
+    x = np.asarray([v for v in x if np.isfinite(v)])
+    if x.size == 0:
+        return "—"
+    se = x.std(ddof=1) / np.sqrt(x.size) if x.size > 1 else float("nan")
+    return f"{x.mean():.4f} ± {se:.4f} ({x.size})"
+
+
+def _summary_rows(groups: dict) -> list[list]:
+    rows = []
+    for (variant, n_omega), runs in groups.items():
+        its, steps, walls, dev, share = [], 0, [], [], []
+        for r in runs:
+            c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
+            its.append(c["snes_iterations"][1:].sum())
+            steps += max(c["snes_iterations"].size - 1, 0)
+            walls.append(harness.num(r["wall_s"]))
+            loaded = c["pressure"] >= 0.5
+            dev += list(c["pressure"][loaded] / c["pressure_monolith"][loaded] - 1.0)
+            share += list(c["pressure_contact"][loaded] / c["pressure"][loaded])
+        done = sum(r["status"] == "completed" for r in runs)
+        rows.append([VARIANTS[variant][1], n_omega, f"{done} of {len(runs)}",
+                     _mean_se([_at_target(r, "skin_fraction") for r in runs]),
+                     _mean_se([_at_target(r, "phi") for r in runs]),
+                     f"{100 * np.mean(dev):+.2f} % (max {100 * np.min(dev):+.2f} %)" if dev
+                     else "—",
+                     f"{np.nanmax(share):.2e}" if share else "—",
+                     f"{np.sum(its) / max(steps, 1):.1f}", f"{np.nanmean(walls):.0f}"])
+    return rows
+
+
+def _extrapolate(groups: dict, n_omega: str, edges) -> list[list]:
+    """Per Π bin: the barrier's μ at each d̂ on the default mesh and the weighted linear fit
+    μ(d̂) = μ₀ + c d̂, μ₀ ± its standard error."""
+    variants = [v for v in VARIANTS if v.startswith("barrier") and "_h" not in v]
+    series = {v: _binned(groups.get((v, n_omega), []), "mu_linear", edges) for v in variants}
+    rows = []
+    for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
+        pts = [(_dhat(v), *series[v][b]) for v in variants if series[v][b][2] > 1]
+        cells = [f"{m:.4f} ± {s:.4f}" if n > 1 else "—"
+                 for m, s, n in (series[v][b] for v in variants)]
+        mu0 = "—"
+        if len(pts) >= 2:
+            d, m, s, _ = (np.array(x, float) for x in zip(*pts, strict=True))
+            w = 1.0 / np.maximum(s, 1e-6) ** 2
+            A = np.column_stack([np.ones_like(d), d]) * np.sqrt(w)[:, None]
+            coef, *_ = np.linalg.lstsq(A, m * np.sqrt(w), rcond=None)
+            cov = np.linalg.inv(A.T @ A)
+            mu0 = f"{coef[0]:.4f} ± {np.sqrt(cov[0, 0]):.4f}"
+        rows.append([f"{lo:g}–{hi:g}", *cells, mu0])
+    return rows
+
+
+def _figure(groups: dict, edges, path: Path) -> Path:
+    fig = harness.figure(figsize=(11, 4.2))
+    axes = fig.subplots(1, 3)
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    for (variant, n_omega), runs in sorted(groups.items()):
+        style = "--" if n_omega == "1/20" else "-"
+        b = np.array(_binned(runs, "mu_linear", edges))
+        axes[0].errorbar(mid, b[:, 0], yerr=b[:, 1], ls=style, marker="o", ms=3,
+                         label=f"{VARIANTS[variant][1]}, NΩ = {n_omega}")
+        P, S = _states(runs, "skin_fraction")
+        order = np.argsort(P)
+        axes[1].plot(P[order], S[order], ".", ms=2)
+        P, phi = _states(runs, "phi")
+        axes[2].plot(phi, P, ".", ms=2)
+    axes[0].set(xlabel="Π / NkT", ylabel="μ / NkT (tangent states, 1-NkT bins)")
+    axes[1].set(xlabel="Π / NkT", ylabel="skin fraction 1 − A_gel/A_cell", yscale="log")
+    axes[2].set(xlabel="φ", ylabel="Π / NkT")
+    axes[0].legend(fontsize=6)
+    fig.tight_layout()
+    return harness.save_figure(fig, path)
+
+
+def report(args) -> list[Path]:
+    data = harness.read_data(NAME)
+    groups: dict = {}
+    for r in data["runs"].values():
+        groups.setdefault((r["variant"], r["n_omega"]), []).append(r)
+    groups = dict(sorted(groups.items(), key=lambda kv: (list(VARIANTS).index(kv[0][0]),
+                                                          kv[0][1])))
+    edges = np.arange(0.0, TARGET + 1.0, 1.0)
+    seeds = sorted({r["seed"] for r in data["runs"].values()})
+    lines = [f"N = {N_SIDE**2}, seeds {', '.join(map(str, seeds))}, compressed to Π = "
+             f"{TARGET:g} NkT with μ at every state; machine "
+             f"{harness.machine_line(data['machine'])}.", "",
+             "### Per variant", ""]
+    lines += harness.table(["variant", "NΩ", "reached Π = 10", "skin fraction at Π = 10",
+                            "φ at Π = 10", "Π/Π_mono − 1 (Π ≥ 0.5): mean (most negative)",
+                            "largest contact-layer Π / network Π", "Newton its / step",
+                            "wall per run (s)"], _summary_rows(groups)) + [""]
+    for n_omega in N_OMEGAS:
+        names = [VARIANTS[v][1] for v in VARIANTS if v.startswith("barrier") and "_h" not in v]
+        lines += [f"### μ(Π) as d̂ → 0, NΩ = {n_omega} (default mesh)", ""]
+        lines += harness.table(["Π bin", *names, "extrapolated to d̂ = 0"],
+                               _extrapolate(groups, n_omega, edges)) + [""]
+        lines += [f"### μ(Π), every variant, NΩ = {n_omega}", ""]
+        rows = [[f"{lo:g}–{hi:g}"] for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
+        header = ["Π bin"]
+        for (variant, w), runs in groups.items():
+            if w != n_omega:
+                continue
+            header.append(VARIANTS[variant][1])
+            for row, (m, s, n) in zip(rows, _binned(runs, "mu_linear", edges), strict=True):
+                row.append(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—")
+        lines += harness.table(header, rows) + [""]
+    figure = _figure(groups, edges, harness.output_dir(NAME) / "contact_models.png")
+    lines += [f"![μ(Π), skin fraction, Π(φ)]({figure.name})", ""]
+    return [harness.write_report(harness.output_dir(NAME) / "contact_models.md", lines,
+                                 force=args.force), figure]
+
+
+def options(p) -> None:
+    p.add_argument("--seeds", default="1-6")
+    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--only", default="", help="comma list of variants (default: all)")
+
+
+if __name__ == "__main__":
+    raise SystemExit(harness.main(__doc__, run, report, options))
