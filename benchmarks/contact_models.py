@@ -83,6 +83,36 @@ def run(args) -> None:
     for (variant, n_omega, seed), path in zip(jobs, paths, strict=True):
         data["runs"][path.name] = _collect(path, variant, n_omega, seed)
     harness.write_data(NAME, data)
+    facets = data.setdefault("facets", {})
+    for path in paths:
+        for state in sorted((path / "snapshots").glob("*.npz")):
+            key = f"{path.name}/{state.stem}"
+            if key not in facets:
+                facets[key] = _facet_summary(path, state)
+                harness.write_data(NAME, data)  # a long stage: keep what is done
+
+
+FACET_KEYS = ("phi", "pressure", "n_fit", "slip_A", "strain_B_vertex", "delaunay_std")
+
+
+def _facet_summary(path: Path, state: Path) -> dict:
+    """Slip A, facet strain B (between network vertices) and the Delaunay spread of one
+    snapshot (one shear step ε = 1e-4), if it is a tangent state; else ``tangent: False``."""
+    import json
+
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.analysis.state import analyse_state, summary
+    from hydrogel_dolfinx.model import PackingModel
+
+    with np.load(state) as f:
+        row = json.loads(str(f["row"]))
+    if not harness.is_tangent(row):
+        return {"tangent": False}
+    model = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
+    s = summary(analyse_state(model, 1e-4))
+    model.close()
+    return {"tangent": True, **{k: s[k] for k in FACET_KEYS}}
 
 
 def _collect(path: Path, variant: str, n_omega: str, seed: int) -> dict:
@@ -99,13 +129,18 @@ def _collect(path: Path, variant: str, n_omega: str, seed: int) -> dict:
 def _states(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
     """(Π, value) of the tangent states of ``runs`` (for μ) or of all states."""
     P, V = [], []
-    for r in runs:
+    for r in _with_rows(runs):
         c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
         keep = harness.tangent(c["mu_linear"], c["mu_step"]) if key == "mu_linear" else \
             np.isfinite(c[key])
         P.append(c["pressure"][keep])
         V.append(c[key][keep])
     return (np.concatenate(P), np.concatenate(V)) if P else (np.zeros(0), np.zeros(0))
+
+
+def _with_rows(runs: list[dict]) -> list[dict]:
+    """The runs that have states (one that failed at its first state has none)."""
+    return [r for r in runs if r["columns"].get("pressure")]
 
 
 def _binned(runs: list[dict], key: str, edges: np.ndarray) -> list[tuple[float, float, int]]:
@@ -120,9 +155,11 @@ def _binned(runs: list[dict], key: str, edges: np.ndarray) -> list[tuple[float, 
 
 def _at_target(run: dict, key: str) -> float:
     """``key`` at Π = 10 (linear in Π between the two states around it; nan short of it)."""
+    if not _with_rows([run]):
+        return float("nan")
     c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in run["columns"].items()}
     P, V = c["pressure"], c[key]
-    if P.size == 0 or P.max() < TARGET:
+    if P.max() < TARGET:
         return float("nan")
     i = int(np.argmax(P >= TARGET))
     if i == 0:
@@ -131,19 +168,11 @@ def _at_target(run: dict, key: str) -> float:
     return float(V[i - 1] + t * (V[i] - V[i - 1]))
 
 
-def _mean_se(x) -> str:
-    x = np.asarray([v for v in x if np.isfinite(v)])
-    if x.size == 0:
-        return "—"
-    se = x.std(ddof=1) / np.sqrt(x.size) if x.size > 1 else float("nan")
-    return f"{x.mean():.4f} ± {se:.4f} ({x.size})"
-
-
 def _summary_rows(groups: dict) -> list[list]:
     rows = []
     for (variant, n_omega), runs in groups.items():
         its, steps, walls, dev, share = [], 0, [], [], []
-        for r in runs:
+        for r in _with_rows(runs):
             c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
             its.append(c["snes_iterations"][1:].sum())
             steps += max(c["snes_iterations"].size - 1, 0)
@@ -153,8 +182,8 @@ def _summary_rows(groups: dict) -> list[list]:
             share += list(c["pressure_contact"][loaded] / c["pressure"][loaded])
         done = sum(r["status"] == "completed" for r in runs)
         rows.append([VARIANTS[variant][1], n_omega, f"{done} of {len(runs)}",
-                     _mean_se([_at_target(r, "skin_fraction") for r in runs]),
-                     _mean_se([_at_target(r, "phi") for r in runs]),
+                     harness.mean_se([_at_target(r, "skin_fraction") for r in runs]),
+                     harness.mean_se([_at_target(r, "phi") for r in runs]),
                      f"{100 * np.mean(dev):+.2f} % (max {100 * np.min(dev):+.2f} %)" if dev
                      else "—",
                      f"{np.nanmax(share):.2e}" if share else "—",
@@ -206,6 +235,29 @@ def _figure(groups: dict, edges, path: Path) -> Path:
     return harness.save_figure(fig, path)
 
 
+def _facet_lines(data: dict) -> list[str]:
+    """Facet kinematics per variant and NΩ: mean ± s.e. over the tangent snapshots."""
+    per: dict = {}
+    for key, f in data.get("facets", {}).items():
+        r = data["runs"].get(key.split("/")[0])
+        if r is not None and f.get("tangent"):
+            per.setdefault((r["variant"], r["n_omega"]), []).append(f)
+    if not per:
+        return []
+    rows = []
+    for (variant, n_omega), states in sorted(per.items(), key=lambda kv: (
+            list(VARIANTS).index(kv[0][0]), kv[0][1])):
+        rows.append([VARIANTS[variant][1], n_omega, len(states),
+                     *(harness.mean_se([harness.num(s[k]) for s in states]).rsplit(" (", 1)[0]
+                       for k in ("slip_A", "strain_B_vertex", "delaunay_std"))])
+    return ["### Facet kinematics on the snapshots (φ ≈ 1.5, 1.9, 2.1; tangent states)", "",
+            "Per state one shear step ε = 1e-4: slip ω = A ε sin 2θ, facet strain between "
+            "network vertices ε_L = B ε cos 2θ, the standard deviation of the Delaunay "
+            "centroid strain over ε; mean ± s.e. over the states.", "",
+            *harness.table(["variant", "NΩ", "states", "slip A", "facet strain B",
+                            "Delaunay s.d."], rows), ""]
+
+
 def report(args) -> list[Path]:
     data = harness.read_data(NAME)
     groups: dict = {}
@@ -238,6 +290,7 @@ def report(args) -> list[Path]:
             for row, (m, s, n) in zip(rows, _binned(runs, "mu_linear", edges), strict=True):
                 row.append(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—")
         lines += harness.table(header, rows) + [""]
+    lines += _facet_lines(data)
     figure = _figure(groups, edges, harness.output_dir(NAME) / "contact_models.png")
     lines += [f"![μ(Π), skin fraction, Π(φ)]({figure.name})", ""]
     return [harness.write_report(harness.output_dir(NAME) / "contact_models.md", lines,

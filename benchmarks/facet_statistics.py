@@ -1,8 +1,8 @@
 """Facet kinematics and local pressure over the snapshots of a set of compression runs.
 
 For every ``snapshots/phi_*.npz`` of the given run folders (e.g. an ensemble's), one
-:func:`hydrogel_dolfinx.state_analysis.analyse_state` (shear step ε = 1e-4), and a table of
-its :func:`~hydrogel_dolfinx.state_analysis.summary` numbers per state; then the slip and
+:func:`hydrogel_dolfinx.analysis.state.analyse_state` (shear step ε = 1e-4), and a table of
+its :func:`~hydrogel_dolfinx.analysis.state.summary` numbers per state; then the slip and
 stretch amplitudes A (ω = A ε sin 2θ) and B (ε_L = B ε cos 2θ, between network vertices)
 refitted on the facets pooled per φ and per NΩ, with 95 % confidence intervals.
 

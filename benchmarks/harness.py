@@ -218,6 +218,15 @@ def is_tangent(result: dict | None) -> bool:
     return bool(tangent(num(result.get("mu_linear")), num(result.get("mu_step")))[0])
 
 
+def mean_se(values) -> str:
+    """``mean ± standard error (count)`` of the finite values; ``—`` if there are none."""
+    v = np.asarray([x for x in values if np.isfinite(x)], dtype=float)
+    if v.size == 0:
+        return "—"
+    se = v.std(ddof=1) / np.sqrt(v.size) if v.size > 1 else float("nan")
+    return f"{v.mean():.4f} ± {se:.4f} ({v.size})"
+
+
 def richardson(values: Sequence[float], h: Sequence[float]) -> tuple[float, float]:
     """(limit, observed order) from three levels h₁ > h₂ > h₃ of about equal ratio.
 

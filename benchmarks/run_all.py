@@ -44,7 +44,8 @@ class Benchmark:
 
 
 # in the order they run: savings quotes resolution's data, resolution_ensemble reuses the
-# runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots
+# runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots,
+# fixed_barrier the snapshots of contact_models
 BENCHMARKS = (
     Benchmark("solvers", "Solvers side by side", ("solvers.md",), ("solvers.png",)),
     Benchmark("resolution", "Resolution and contact parameters", ("resolution.md",),
@@ -65,6 +66,13 @@ BENCHMARKS = (
               ("ensemble_N36.md",)),
     Benchmark("facet_statistics", "Facet kinematics and local pressure",
               ("facet_statistics.md",), (), ("facet_statistics.md", "facet_statistics.csv")),
+    Benchmark("profile", "Where the time of a compression goes", ("profile.md",)),
+    Benchmark("engine", "The engine before and after the speed work", ("engine.md",)),
+    Benchmark("contact_models", "Contact models: the barrier as d̂ → 0 beside node pairs",
+              ("contact_models.md",), ("contact_models.png",)),
+    Benchmark("high_pressure", "High pressure with the barrier contact", ("high_pressure.md",),
+              ("crease.png", "distortion.png")),
+    Benchmark("fixed_barrier", "Barrier μ at fixed states: d̂ and h", ("fixed_barrier.md",)),
 )
 # archived reports of runs made outside the harness (tools over the user's run folders)
 OTHER_ARCHIVES = (

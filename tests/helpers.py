@@ -31,6 +31,15 @@ def taylor_rates(eq, at, direction, hs) -> tuple[np.ndarray, np.ndarray]:
     return rate[0], rate[1]
 
 
+def taylor_rates_of_array(eq, at, du: np.ndarray, hs=None):
+    """:func:`taylor_rates` along ``du``, a dof array laid out like ``u.x.array`` (its owned
+    part is the direction); ``hs`` 1/2 … 1/32 by default."""
+    hs = 0.5 ** np.arange(1, 6) if hs is None else hs
+    direction = eq.assemble_residual().duplicate()
+    direction.array[:] = du[: direction.getLocalSize()]
+    return taylor_rates(eq, at, direction, hs)
+
+
 def serial_hessian(eq) -> sp.csr_matrix:
     """The Hessian of a serial Equilibrium at its current state (scipy CSR)."""
     assert eq.comm.size == 1
@@ -95,3 +104,34 @@ def gathered(V, values: np.ndarray):
 
 def global_sum(comm, value):
     return comm.allreduce(value, MPI.SUM)
+
+
+def squeezed_pair(config, gap: float, steps: int, max_it: int | None = None):
+    """Two equal unit disks at (L/4, L/4), (3L/4, 3L/4) of a square cell (a square lattice
+    turned by 45°, each touching four images of the other), free-swollen radius apart by
+    ``gap``, squeezed isotropically by 3 % ``steps`` times: the model at a converged stable
+    minimum and its observables, with the lattice's symmetry checked (isotropic network
+    stress, no shear stress, to 5e-3 Π: the mesh's own asymmetry is ≈ 1e-3 Π at h = 0.1 and
+    ≈ 1e-4 Π at h = 0.05)."""
+    from hydrogel_dolfinx.model import PackingModel
+    from hydrogel_dolfinx.packing import Packing
+
+    stretch = np.sqrt(config.j0)
+    L = (2 * stretch + gap) * np.sqrt(2)
+    box = np.array([L, L])
+    packing = Packing(centers=np.array([[0.25, 0.25], [0.75, 0.75]]) * box,
+                      radii=np.array([1.0, 1.0]), species=np.array([0, 0]), box=box,
+                      stretch=stretch)
+    model = PackingModel(config, MPI.COMM_SELF, packing=packing)
+    if max_it is not None:
+        model.solver.max_it = max_it
+    for _ in range(steps):
+        model.deform_affine([0.97, 0.97])
+        assert model.equilibrate().converged
+    assert model.negative_eigenvalues() == 0
+    row = model.observables()
+    P = row["pressure"]
+    assert row["n_contacts"] == 1 and P > 0.5
+    assert abs(row["sigma_xx"] - row["sigma_yy"]) < 5e-3 * P
+    assert abs(row["sigma_xy"]) < 5e-3 * P
+    return model, row

@@ -96,3 +96,24 @@ def test_members_and_bad_group_sizes():
     assert todo[1].path == Path("out/n2_nomega1_133_seed3")
     with pytest.raises(ValueError, match="ranks_per_run"):
         run_members(todo, CompressionControl(), MPI.COMM_SELF, ranks_per_run=2)
+
+
+@pytest.mark.parametrize("status,redone", [("completed", False), ("failed: step below min_step",
+                                           False), ("stopped: max_steps", False),
+                                           ("running", True)])
+def test_launch_redoes_only_interrupted_runs(tmp_path, monkeypatch, status, redone):
+    """A run that ended by itself is a result; only an interrupted one ("running") resumes."""
+    import json
+    import subprocess
+
+    from hydrogel_dolfinx.protocols import ensemble
+
+    calls = []
+    monkeypatch.setattr(subprocess, "run", lambda cmd, **kw: calls.append(cmd))
+    path = tmp_path / "member"
+    path.mkdir()
+    (path / "run.json").write_text(json.dumps({"status": status}))
+    assert ensemble.launch(tmp_path, 2, "1/133", 1, 1.0, name="member") == path
+    assert bool(calls) == redone
+    if redone:
+        assert "--resume" in calls[0]

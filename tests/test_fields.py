@@ -83,7 +83,7 @@ def test_free_swollen_centroids_are_the_packing_centres():
     model = PackingModel(CONFIG, MPI.COMM_SELF)
     contact = model.contact
     for k in range(model.packing.n_particles):
-        d = contact.X[contact.owner == k] - model.packing.centers[k]
+        d = contact.surface.X[contact.owner == k] - model.packing.centers[k]
         angle = np.sort(np.arctan2(d[:, 1], d[:, 0]))
         gaps = np.diff(np.r_[angle, angle[0] + 2 * np.pi])
         assert np.ptp(gaps) < 1e-12 and np.ptp(np.linalg.norm(d, axis=1)) < 1e-12

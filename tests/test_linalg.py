@@ -89,6 +89,30 @@ def test_analysis_is_kept_while_the_pattern_is_unchanged():
 
 
 @pytest.mark.parallel
+def test_a_factor_replaced_without_the_controls_is_made_again():
+    """PETSc may set up a factor of its own (no ICNTL(24), nor ICNTL(13) in parallel, where
+    the inertia is then refused): the next factorisation must restore the controls."""
+    comm = MPI.COMM_WORLD
+    diagonal = np.full(200, 3.0)
+    diagonal[7] = -1.0  # one negative pivot, which the inertia must count
+    A = _matrix(comm, diagonal, offdiag=-0.5)
+    solver = DirectSolver(comm)
+    solver.factorise(A)
+    pc = solver.ksp.getPC()
+    pc.reset()  # what PETSc does on a pattern change it detects itself
+    pc.setType("cholesky")
+    pc.setFactorSolverType("mumps")
+    solver.ksp.setOperators(A, A)
+    pc.setUp()
+    assert pc.getFactorMatrix().getMumpsIcntl(24) != 1  # the controls are gone
+    solver.factorise(A)
+    assert solver.rebuilt == 1
+    assert all(pc.getFactorMatrix().getMumpsIcntl(k) == v for k, v in solver.controls.items())
+    assert solver.inertia() == (1, 0, A.getSize()[0] - 1)
+    solver.destroy()
+
+
+@pytest.mark.parallel
 def test_definite_shift_is_just_enough():
     # diag(−1, 2, ...) with unit mass: A + λM is definite exactly for λ > 1; the search
     # returns λ ≥ 1 within its factor √10 (a ×10 bracket and one geometric bisection)

@@ -23,6 +23,19 @@ def test_block_shear_modulus_is_one_by_both_routes(phi):
     assert abs(block.measurement().shear_stress) < 1e-10
 
 
+def test_stretch_ratio_of_an_affine_strain():
+    """The affinely strained block has F = √J diag(1 + e, 1 − e) in every cell: λ₁/λ₂ is
+    (1 + e)/(1 − e) exactly (to round-off in the SVD), and 1 before the strain."""
+    block = Block(1 / 133, 1.5, n=4)
+    ratios = block.probe.stretch_ratios()
+    assert np.abs(ratios - 1.0).max() < 1e-6  # the equilibrium, homogeneous to the solver tol
+    e = 0.2
+    block.strain(e)
+    expected = (1 + e) / (1 - e)
+    assert np.abs(block.probe.stretch_ratios() / expected - 1.0).max() < 1e-6
+    assert block.probe.max_stretch_ratio() == pytest.approx(expected, rel=1e-6)
+
+
 @pytest.fixture(scope="module")
 def jammed_run(tmp_path_factory):
     """A jammed packing on the coarse mesh (these tests check the mechanics, not the

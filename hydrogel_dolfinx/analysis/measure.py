@@ -90,14 +90,18 @@ class StateProbe:
         self.domain.update(self.u)  # u may have been edited without the solver's refresh
         return self.domain.min_J()
 
+    def stretch_ratios(self) -> np.ndarray:
+        """λ_max/λ_min of F per owned cell (the largest over the cell's monitored points)."""
+        F = self._F_expr.eval(self._mesh, self._cells).reshape(-1, self.d, self.d)
+        if not F.size:
+            return np.zeros(0)
+        s = np.linalg.svd(F, compute_uv=False)
+        return (s[:, 0] / s[:, -1]).reshape(self._cells.size, -1).max(axis=1)
+
     def max_stretch_ratio(self) -> float:
         """Largest λ_max/λ_min of F over the monitored points of all cells (global)."""
-        F = self._F_expr.eval(self._mesh, self._cells).reshape(-1, self.d, self.d)
-        local = 1.0
-        if F.size:
-            s = np.linalg.svd(F, compute_uv=False)
-            local = float((s[:, 0] / s[:, -1]).max())
-        return float(self.comm.allreduce(local, MPI.MAX))
+        r = self.stretch_ratios()
+        return float(self.comm.allreduce(float(r.max()) if r.size else 1.0, MPI.MAX))
 
     def measurement(self) -> Measurement:
         """Evaluate at the current ``u``; raises DomainError if J ≤ 1 anywhere."""

@@ -20,8 +20,11 @@ __all__ = ["bin_by_pressure", "load_run", "tangent_states", "write_binned"]
 def load_run(path: Path) -> dict:
     """run.json and the compression table of one run, columns as float arrays."""
     info = json.loads((Path(path) / "run.json").read_text())
-    with open(Path(path) / "compression.csv") as f:
-        rows = list(csv.DictReader(f))
+    table = Path(path) / "compression.csv"
+    rows = []  # a run that failed at its first state has no table
+    if table.exists():
+        with open(table) as f:
+            rows = list(csv.DictReader(f))
     columns = {k: np.array([float(r[k]) if r.get(k, "") != "" else np.nan for r in rows])
                for k in (rows[0] if rows else {})}
     cfg = info["parameters"]["config"]

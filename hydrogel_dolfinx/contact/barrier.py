@@ -436,9 +436,11 @@ class PeriodicBarrier:
         cand.build(self._mesh, yc, 0.5 * delta)
         ev = cand.ev_candidates
         ids = np.array([(c.edge_id, c.vertex_id) for c in ev], dtype=np.int64).reshape(-1, 2)
-        keep = ids[:, 1] < self.n  # the vertex must be an original
-        if not keep.all():
-            cand.ev_candidates = [c for c, kp in zip(ev, keep, strict=True) if kp]
+        # originals only (each physical pair once), in a fixed order: the parallel broad
+        # phase returns them in a run-dependent order, which would change sums in the last bit
+        keep = np.flatnonzero(ids[:, 1] < self.n)
+        keep = keep[np.lexsort((ids[keep, 0], ids[keep, 1]))]
+        cand.ev_candidates = [ev[i] for i in keep]
         self._cand, self._ce, self._cv = cand, ids[keep, 0], ids[keep, 1]
         self._ref, self._box = x.copy(), box.copy()
         self._pairs = self._coupling()
@@ -467,12 +469,13 @@ class PeriodicBarrier:
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
         return np.unique(pairs, axis=0).reshape(-1, 2)
 
-    def update(self, x: ArrayLike, box: ArrayLike) -> None:
+    def update(self, x: ArrayLike, box: ArrayLike, rebuild: bool = False) -> None:
         """Set the current unwrapped positions ``x`` (n, 2) and cell ``box``; rebuild the ghosts
-        and candidates if :meth:`needs_rebuild`, then build the collision set at ``x``."""
+        and candidates if ``rebuild`` or :meth:`needs_rebuild`, then build the collision set
+        at ``x``."""
         x = _as_points(x, self.n, "x")
         box = validate_box(box)
-        if self.needs_rebuild(x, box):
+        if rebuild or self.needs_rebuild(x, box):
             self._rebuild(x, box)
         self._x = x.copy()
         self._yc = self._collision_positions(x + self._lattice * box, box)
@@ -491,7 +494,8 @@ class PeriodicBarrier:
             self._built = ipctk.NormalCollisions()
             self._built.use_area_weighting = True
             self._built.collision_set_type = ipctk.NormalCollisions.IPC
-            self._built.build(self._cand, self._mesh, self._yc, self.law.dhat)
+            with serial_ipctk():  # in candidate order: the same set, in the same order
+                self._built.build(self._cand, self._mesh, self._yc, self.law.dhat)
         return self._built
 
     # ------------------------------------------------------------------ energy and derivatives

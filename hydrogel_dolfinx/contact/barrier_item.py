@@ -97,9 +97,14 @@ class BarrierItem:
         self.x = self.surface.positions(u)
         self._refresh()
 
-    def _refresh(self) -> None:
+    def rebuild_candidates(self) -> None:
+        """Candidates built afresh at the current state, as a run resumed here would build
+        them (so that a resumed run repeats the uninterrupted one bit for bit)."""
+        self._refresh(rebuild=True)
+
+    def _refresh(self, rebuild: bool = False) -> None:
         before = self.kernel.rebuilds
-        self.kernel.update(self.x, self.box)
+        self.kernel.update(self.x, self.box, rebuild=rebuild)
         if self.kernel.rebuilds != before:
             pairs = self.kernel.coupling_pairs()
             if not np.array_equal(pairs, self._pairs):

@@ -77,6 +77,12 @@ class ContactItem:
             self.rebuilds += 1
         self._penetrating = None
 
+    def rebuild_candidates(self) -> None:
+        """The neighbour list built afresh at the current state, as a run resumed here would
+        build it (so that a resumed run repeats the uninterrupted one bit for bit)."""
+        self._set_list(neighbors.allocate(self.x, self.owner, self.box, self.law.rc, self.skin))
+        self.rebuilds += 1
+
     def penetrating_nodes(self) -> np.ndarray:
         """Surface nodes (gathered numbering) inside another particle (:mod:`overlap`)."""
         if self._penetrating is None:

@@ -1,4 +1,4 @@
-"""Figures of one analysed state (:class:`~hydrogel_dolfinx.state_analysis.StateAnalysis`).
+"""Figures of one analysed state (:class:`~hydrogel_dolfinx.analysis.state.StateAnalysis`).
 
 Real-space maps are drawn in the display frame of the analysis (each particle translated so
 that its centroid lies in the cell) over the cell plus a margin; particles, facets and

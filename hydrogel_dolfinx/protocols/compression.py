@@ -73,7 +73,10 @@ class Recorder:
         self.tangent = None  # the predictor of the last accepted state
         if rows:
             self._advance(rows[-1])
-            if control.predictor == "tangent":  # a resumed run: the same as it would have
+            # a resumed run: the candidate lists and the predictor as the uninterrupted run
+            # made them at this state (see accept)
+            model.contact.rebuild_candidates()
+            if control.predictor == "tangent":
                 self.tangent = compression_tangent(model)
 
     def _progress_bar(self):
@@ -98,6 +101,11 @@ class Recorder:
                step_used: float, rearranged: bool = False) -> dict:
         """Measure, record and report the current (accepted) state; returns its row."""
         model, rows = self.model, self.rows
+        # contact candidates built at every accepted state, as a run resumed from it builds
+        # them: kept lists would carry the path's history into the round-off (pair order,
+        # sparsity pattern, MUMPS ordering), and a resumed run would drift from it in the
+        # last bits
+        model.contact.rebuild_candidates()
         row = {"step": len(rows)}
         row.update(model.observables())
         row.update(snes_iterations=iterations, snes_reason=result.reason,
@@ -107,6 +115,7 @@ class Recorder:
         self.tangent = (compression_tangent(model) if self.control.predictor == "tangent"
                         else None)
         row.update(self._shear(row))
+        model.contact.rebuild_candidates()  # the strain step of μ may have moved the lists
         rows.append(row)
         X, u = model.gather_state()
         # the checkpoint holds the controller as the next step will use it

@@ -73,6 +73,12 @@ def _status(path: Path) -> str | None:
         return None
 
 
+def _finished(status: str | None) -> bool:
+    """A run that ended by itself: completed, or failed/stopped with its reason recorded."""
+    return status is not None and (status == "completed" or status.startswith(("failed",
+                                                                             "stopped")))
+
+
 def _run_one(member: Member, control, group: MPI.Comm) -> str:
     """Compress (or resume, or extend) one member on ``group``; its status."""
     from hydrogel_dolfinx.protocols.compression import compress
@@ -130,11 +136,12 @@ def run_members(todo: Sequence[Member], control, comm: MPI.Comm = MPI.COMM_WORLD
 
 def launch(out: Path, n: int, n_omega: str, seed: int, target_pressure: float,
            extra: Sequence[str] = (), name: str | None = None) -> Path:
-    """Run (or resume, or skip if completed) one compression as a separate process; returns
-    its directory (``out/name``, by default named after n, NΩ and seed). ``extra``: more
-    command-line options."""
+    """Run (or resume an interrupted, or skip a finished) compression as a separate process;
+    returns its directory (``out/name``, by default named after n, NΩ and seed). A run that
+    stopped by itself (``failed: ...``, ``stopped: ...``) is a result and is not redone.
+    ``extra``: more command-line options."""
     path = run_dir(out, n, n_omega, seed) if name is None else Path(out) / name
-    if _status(path) != "completed":
+    if not _finished(_status(path)):
         cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", str(n),
                "--seed", str(seed), "--n-omega", n_omega,
                "--target-pressure", str(target_pressure), "--out", str(path), "--quiet",

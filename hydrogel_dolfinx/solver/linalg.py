@@ -76,6 +76,8 @@ class DirectSolver:
         self.symbolic = 0  # analyses done: a diagnostic of the reuse
         self.numeric = 0
         self.retries = 0  # factors rebuilt with more work space
+        self.rebuilt = 0  # factors PETSc replaced without our controls, made again
+        self._controls = self.controls  # those of the current factor
         self._configure()
 
     def _configure(self) -> None:
@@ -92,6 +94,7 @@ class DirectSolver:
         factor = pc.getFactorMatrix()
         for key, value in controls.items():
             factor.setMumpsIcntl(key, value)
+        self._controls = controls
         self._matrix, self._nonzeros = A.handle, _nonzeros(A)
         self.symbolic += 1
 
@@ -110,6 +113,14 @@ class DirectSolver:
             pc.setUp()
             self.numeric += 1
             factor = pc.getFactorMatrix()
+            if not self._has_controls(factor):
+                # PETSc replaced the factor by one of its own (seen on two ranks, where the
+                # matrix's nonzero state can change while the allocated count we track does
+                # not); without ICNTL(13) its parallel inertia is undefined
+                self._fresh_factor(A, self._controls)
+                self.rebuilt += 1
+                pc.setUp()
+                factor = pc.getFactorMatrix()
             info = factor.getMumpsInfog(1)
             if info >= 0 and pc.getFailedReason() == PETSc.PC.FailedReason.NOERROR:
                 return factor
@@ -124,6 +135,9 @@ class DirectSolver:
         raise FactorisationError(
             f"LDLᵀ factorisation failed: MUMPS INFOG(1) = {info}, INFOG(2) = "
             f"{factor.getMumpsInfog(2)}, PC failed reason {pc.getFailedReason()}")
+
+    def _has_controls(self, factor: PETSc.Mat) -> bool:
+        return all(factor.getMumpsIcntl(k) == v for k, v in self._controls.items())
 
     def inertia(self) -> tuple[int, int, int]:
         """(negative, zero, positive) pivots of the last factorisation."""

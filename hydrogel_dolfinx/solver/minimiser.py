@@ -408,10 +408,12 @@ class Equilibrium:
         return self.state_linear
 
     def _state_key(self) -> tuple:
-        """What the Hessian depends on: u (this rank's entries) and the items' own state (e.g.
-        the periodic cell), so a state left and restored is recognised."""
+        """What the Hessian depends on: u (this rank's entries), the items' own state (e.g.
+        the periodic cell), so a state left and restored is recognised, and their couplings
+        (a rebuilt pair list assembles the same Hessian in another order, other round-off)."""
         digest = hashlib.blake2b(self.u.x.array.tobytes(), digest_size=16).digest()
-        return (digest, *(getattr(item, "state_token", lambda: None)() for item in self.items))
+        return (digest, *(getattr(item, "state_token", lambda: None)() for item in self.items),
+                pattern_key(self.items))
 
     def inertia(self, shift: float = 0.0) -> tuple[int, int, int]:
         """(negative, zero, positive) pivot counts of LDLᵀ of H + shift·M at the current u."""

@@ -4,12 +4,11 @@ import dataclasses
 
 import numpy as np
 import pytest
-from helpers import taylor_rates
+from helpers import squeezed_pair, taylor_rates_of_array
 from mpi4py import MPI
 
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.packing import Packing
 
 CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20, surface_spacing=0.1)
 
@@ -45,9 +44,7 @@ def test_total_energy_taylor_with_contact(degree):
     def at(h):
         model.set_state(u0 + h * du, model.box)
 
-    dv = eq.assemble_residual().duplicate()
-    dv.array[:] = du[: dv.getLocalSize()]
-    for rates in taylor_rates(eq, at, dv, 0.5 ** np.arange(1, 6)):
+    for rates in taylor_rates_of_array(eq, at, du):
         assert np.all(rates > 1.8), rates
 
 
@@ -75,27 +72,7 @@ def test_two_particle_squeeze_is_symmetric():
     symmetry comes from a refinement check: |σxx − σyy|/Π and |σxy|/Π are ≈ 1e-3 at h = 0.1
     and ≈ 1e-4 at h = 0.05 (mesh asymmetry only)."""
     config = PackingConfig(n=2, n_omega=1 / 20, surface_spacing=0.1, jitter=0.0)
-    r = 1.0
-    stretch = np.sqrt(config.j0)
-    L = (2 * stretch * r + 0.5 * config.contact_law.rc) * np.sqrt(2)
-    box = np.array([L, L])
-    packing = Packing(
-        centers=np.array([[0.25, 0.25], [0.75, 0.75]]) * box,
-        radii=np.array([r, r]),
-        species=np.array([0, 0]),
-        box=box,
-        stretch=stretch,
-    )
-    model = PackingModel(config, MPI.COMM_SELF, packing=packing)
-    for _ in range(6):
-        model.deform_affine([0.97, 0.97])
-        assert model.equilibrate().converged
-    assert model.negative_eigenvalues() == 0
-    row = model.observables()
-    P = row["pressure"]
-    assert row["n_contacts"] == 1 and P > 0.5
-    assert abs(row["sigma_xx"] - row["sigma_yy"]) < 5e-3 * P
-    assert abs(row["sigma_xy"]) < 5e-3 * P
+    model, _ = squeezed_pair(config, gap=0.5 * config.contact_law.rc, steps=6)
     # the two particles are equivalent: same gel area (J integrated per particle)
     x = model.positions()
     owner = model.particle_of_dof

@@ -19,7 +19,7 @@ from hydrogel_dolfinx.analysis.state import (
 )
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
-from hydrogel_dolfinx.plots import maps as field_plots
+from hydrogel_dolfinx.plots import maps
 from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 # the coarse mesh: these tests check the mechanics, not the resolution
@@ -122,14 +122,14 @@ def test_figures_are_written(analysed, tmp_path):
     group = {"n_omega": a.n_omega, "phi": a.measurement["phi"], "theta": a.theta,
              "omega": a.slip, "eps_L": a.stretch}
     paths = [
-        field_plots.pressure_map(a, tmp_path / "p.png"),
-        field_plots.shear_map(a, tmp_path / "s.png", closeup="auto"),
-        field_plots.slip_map(a, tmp_path / "f.png"),
-        field_plots.facet_angle_figure([group, group | {"n_omega": 1 / 133}], tmp_path / "a.png"),
+        maps.pressure_map(a, tmp_path / "p.png"),
+        maps.shear_map(a, tmp_path / "s.png", closeup="auto"),
+        maps.slip_map(a, tmp_path / "f.png"),
+        maps.facet_angle_figure([group, group | {"n_omega": 1 / 133}], tmp_path / "a.png"),
     ]
     for p in paths:
         assert p.exists() and 10_000 < p.stat().st_size < 2_000_000
-    f = field_plots.vertical_facet(a)
+    f = maps.vertical_facet(a)
     assert f is not None and a.both_junctions[f]
 
 

@@ -1,0 +1,164 @@
+"""The engine before and after the speed work, on the same runs and the same machine.
+
+Three comparisons, each a pair of compressions run at the same time (one per core, so both see
+the same load):
+
+* **engine**: commit ``baafa6b`` (every Newton iteration re-analysed its matrix, a separate
+  factorisation for each inertia check and for μ, the affine start) against the package as it
+  is, on one 16-particle run (NΩ = 1/133, seed 1, default mesh, to Π = 4 NkT, μ at every
+  state). The earlier engine runs from a git worktree of that commit.
+* **predictor**: the affine start against the tangent predictor, both with today's engine
+  (``--predictor affine`` / ``tangent``), on the same run.
+* **μ certificate**: whether starting μ's strain step from the linear response (today) picks
+  the same tangent states as starting it from the affine map (before): both routes, both
+  starts, at every state of the predictor run.
+
+Reported per run: accepted states, rejected steps, Newton iterations (all, per accepted state,
+and per state above Π = 0.5), factorisations, wall time, and the final Π and φ.
+
+    python benchmarks/engine.py [--report-only]
+"""
+
+from __future__ import annotations
+
+import subprocess
+import sys
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import harness
+import numpy as np
+
+NAME = "engine"
+OUT = harness.OUTPUT / NAME
+BASELINE = "baafa6b"
+COMMAND = ["compress", "--n", "4", "--seed", "1", "--n-omega", "1/133", "--target-pressure",
+           "4", "--quiet", "--no-progress"]
+PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options), (...))
+    "engine": (("baseline", "baseline", []), ("package", "package", [])),
+    "predictor": (("affine", "package", ["--predictor", "affine"]),
+                  ("tangent", "package", ["--predictor", "tangent"])),
+}
+COLUMNS = ("pressure", "phi", "snes_iterations", "wall_s", "shear_wall_s", "mu_linear",
+           "mu_step", "rearrangement")
+
+
+def _baseline_tree() -> Path:
+    tree = OUT / "baseline_tree"
+    if not (tree / "hydrogel_dolfinx").exists():
+        subprocess.run(["git", "-C", str(harness.ROOT), "worktree", "add", "--detach",
+                        str(tree), BASELINE], check=True)
+    return tree
+
+
+def _compress(name: str, code: str, extra: list[str]) -> Path:
+    out = OUT / "runs" / name
+    if (out / "run.json").exists():
+        return out
+    out.parent.mkdir(parents=True, exist_ok=True)
+    tree = _baseline_tree() if code == "baseline" else harness.ROOT
+    env = {"PYTHONPATH": str(tree)}
+    import os
+
+    with open(out.parent / f"{name}.log", "w") as log:
+        subprocess.run([sys.executable, "-m", "hydrogel_dolfinx.cli", *COMMAND, *extra,
+                        "--out", str(out)], cwd=tree, env={**os.environ, **env}, stdout=log,
+                       stderr=subprocess.STDOUT, check=True)
+    return out
+
+
+def _collect(path: Path) -> dict:
+    from hydrogel_dolfinx.analysis.statistics import load_run
+
+    r = load_run(path)
+    log = (path.parent / f"{path.name}.log").read_text() if (
+        path.parent / f"{path.name}.log").exists() else ""
+    return {"status": r["status"], "wall_s": r["info"].get("wall_s"),
+            "rejected": log.count("step rejected"),
+            "columns": {k: r["columns"][k].tolist() for k in COLUMNS if k in r["columns"]}}
+
+
+def _certificate(path: Path) -> list[dict]:
+    """μ by both routes, the strain step from both starts, at every saved snapshot and the
+    final state of a run."""
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.analysis.shear import (
+        PackingStrain,
+        shear_modulus_linear,
+        shear_modulus_step,
+    )
+    from hydrogel_dolfinx.model import PackingModel
+
+    states = sorted((path / "snapshots").glob("*.npz")) + [None]
+    out = []
+    for state in states:
+        model = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
+        target = PackingStrain(model)
+        linear = shear_modulus_linear(target)
+        entry = {"state": "final" if state is None else state.stem, "mu_linear": linear.mu,
+                 "pressure": model.observables()["pressure"]}
+        for key, response in (("affine", None), ("linear", linear.response)):
+            try:
+                r = shear_modulus_step(target, 1e-4, response)
+                entry[f"mu_step_{key}"], entry[f"its_{key}"] = r.mu, r.iterations
+            except RuntimeError:
+                entry[f"mu_step_{key}"], entry[f"its_{key}"] = float("nan"), -1
+        out.append(entry)
+        model.close()
+    return out
+
+
+def run(args) -> None:
+    data = harness.read_data(NAME, required=False) or {"runs": {}}
+    for comparison, pair in PAIRS.items():
+        with ThreadPoolExecutor(2) as pool:  # the two at once: the same load on both
+            paths = list(pool.map(lambda spec: _compress(*spec), pair))
+        for (name, _, extra), path in zip(pair, paths, strict=True):
+            data["runs"][name] = {"comparison": comparison, "options": extra, **_collect(path)}
+    data["certificate"] = _certificate(OUT / "runs" / "tangent")
+    harness.write_data(NAME, data)
+
+
+def _row(name: str, r: dict) -> list:
+    c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
+    its = c["snes_iterations"]
+    loaded = c["pressure"] >= 0.5
+    return [name, r["status"], len(its), r["rejected"], int(its.sum()),
+            f"{its[1:].mean():.1f}", f"{its[loaded].mean():.1f}" if loaded.any() else "—",
+            f"{harness.num(r['wall_s']):.0f}", f"{c['pressure'][-1]:.3f}",
+            f"{c['phi'][-1]:.4f}"]
+
+
+def report(args) -> list[Path]:
+    data = harness.read_data(NAME)
+    lines = [f"N = 16, NΩ = 1/133, seed 1, default mesh, to Π = 4 NkT with μ at every state; "
+             f"each pair run at the same time, one per core; machine "
+             f"{harness.machine_line(data['machine'])}.", ""]
+    header = ["run", "status", "states", "rejected steps", "Newton its", "its / step",
+              "its / step at Π ≥ 0.5", "wall (s)", "final Π", "final φ"]
+    for comparison in PAIRS:
+        rows = [_row(n, r) for n, r in data["runs"].items() if r["comparison"] == comparison]
+        lines += [f"### {comparison}", ""] + harness.table(header, rows) + [""]
+    cert = data.get("certificate", [])
+    if cert:
+        rows = []
+        for e in cert:
+            mu = harness.num(e["mu_linear"])
+            same = [bool(harness.tangent([mu], [harness.num(e[f"mu_step_{k}"])])[0])
+                    for k in ("affine", "linear")]
+            rows.append([e["state"], f"{harness.num(e['pressure']):.3f}", f"{mu:.5f}",
+                         f"{harness.num(e['mu_step_affine']):.5f} ({e['its_affine']})",
+                         f"{harness.num(e['mu_step_linear']):.5f} ({e['its_linear']})",
+                         "yes" if same[0] == same[1] else "NO"])
+        lines += ["### μ certificate: the strain step from the affine map and from the linear "
+                  "response", ""]
+        lines += harness.table(["state", "Π", "μ linear", "μ step, affine start (its)",
+                                "μ step, linear start (its)", "same tangent verdict"],
+                               rows) + [""]
+    return [harness.write_report(harness.output_dir(NAME) / "engine.md", lines,
+                                 force=args.force)]
+
+
+if __name__ == "__main__":
+    raise SystemExit(harness.main(__doc__, run, report))
