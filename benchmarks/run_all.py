@@ -73,6 +73,8 @@ BENCHMARKS = (
     Benchmark("high_pressure", "High pressure with the barrier contact", ("high_pressure.md",),
               ("crease.png", "distortion.png")),
     Benchmark("fixed_barrier", "Barrier μ at fixed states: d̂ and h", ("fixed_barrier.md",)),
+    Benchmark("contact_friction", "Friction of the discretised contact laws",
+              ("contact_friction.md",), ("contact_friction.png",)),
 )
 # archived reports of runs made outside the harness (tools over the user's run folders)
 OTHER_ARCHIVES = (

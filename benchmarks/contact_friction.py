@@ -1,0 +1,193 @@
+"""Friction of the discretised contact: two flat surfaces slid past each other at a fixed gap.
+
+Both contact models are frictionless in the continuum, but on polygonal surfaces their energy
+depends on where the nodes of one surface sit against those of the other. Here the bottom
+surface of a rigid block B (length W) slides by two node spacings over the flat top of a
+wider block A, at the gap where the normal pressure is p; the tangential force F_t(s) over the
+mean normal force F_n is the friction the discretisation adds. The surfaces are swollen
+(current node spacing √J0·h, NΩ = 1/133) and the laws are the package's own, evaluated by its
+kernels (``contact.node_pair`` with ``neighbors``, ``contact.barrier.PeriodicBarrier`` with the
+stiffness rule of ``contact.barrier_item``):
+
+* node pairs, R = 0.6, V0 = NkT h², for h = 0.1, 0.07, 0.05, 0.035;
+* the barrier, d̂ = 0.1, 0.03, 0.01, for the same h.
+
+Two registries: B's node spacing equal to A's (commensurate: every node of B meets a node of A
+at once, the worst case) and 6.18 % longer (incommensurate: the nodes meet one after another;
+what is left is the ends of B and the imperfect cancellation). A facet of a packing lies
+between the two. Reported: the gap and max |F_t| / mean F_n over the slide.
+
+    python benchmarks/contact_friction.py [--report-only]
+
+Seconds to run; raw results in ``benchmarks/data/contact_friction.json``.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import harness
+import numpy as np
+
+NAME = "contact_friction"
+N_OMEGA = 1 / 133
+PRESSURES = (3.0, 10.0)
+SPACINGS = (0.1, 0.07, 0.05, 0.035)
+DHATS = (0.1, 0.03, 0.01)
+LENGTH = 24.0  # of B (current units, ≈ 4 particle diameters: a long facet)
+INCOMMENSURATE = 1.0618
+SAMPLES = 161  # over a slide of two node spacings
+
+
+def _side(a, b, n):
+    """n points from a to b (b excluded), evenly spaced."""
+    t = np.arange(n)[:, None] / n
+    return np.asarray(a) + t * (np.asarray(b) - np.asarray(a))
+
+
+def _rectangle(x0, n, spacing, y0, y1, fine_top):
+    """A counter-clockwise ring, n · spacing long: the side facing the other block has
+    exactly that node spacing (so equal spacings are exactly commensurate), the others are
+    coarse (they never come near the other block)."""
+    x1 = x0 + n * spacing
+    coarse = lambda a, b: _side(a, b, max(1, round(np.hypot(*np.subtract(b, a)) / 0.5)))  # noqa: E731
+    bottom = coarse((x0, y0), (x1, y0)) if fine_top else _side((x0, y0), (x1, y0), n)
+    top = _side((x1, y1), (x0, y1), n) if fine_top else coarse((x1, y1), (x0, y1))
+    return np.vstack([bottom, coarse((x1, y0), (x1, y1)), top, coarse((x0, y1), (x0, y0))])
+
+
+class Pair:
+    """Blocks A (below, top side at y = 0) and B (above, bottom side at y = gap)."""
+
+    def __init__(self, spacing_a, spacing_b, law, stretch):
+        n_b = round(LENGTH / spacing_b)
+        n_a = round((LENGTH + 12.0) / spacing_a)
+        # A overhangs B by about 6 on either side; B's nodes start midway between A's
+        a = _rectangle(-6.0 - 0.5 * spacing_a, n_a, spacing_a, -4.0, 0.0, fine_top=True)
+        b = _rectangle(0.0, n_b, spacing_b, 0.0, 4.0, fine_top=False)
+        self.x0 = np.vstack([a, b])
+        self.na = len(a)
+        self.owner = np.r_[np.zeros(len(a), int), np.ones(len(b), int)]
+        self.box = np.array([LENGTH + 40.0, 40.0])
+        self.law = law
+        self.kernel = None
+        if law["kind"] == "barrier":
+            from hydrogel_dolfinx.contact.barrier import BarrierLaw, PeriodicBarrier
+
+            rings = [np.arange(len(a)), len(a) + np.arange(len(b))]
+            self.kernel = PeriodicBarrier(self.x0 / stretch, rings, self.owner,
+                                          BarrierLaw(law["dhat"], law["stiffness"]),
+                                          skin=law["dhat"])
+
+    def forces(self, gap, slide):
+        """(F_t, F_n) on B: minus the energy gradient summed over B's nodes."""
+        x = self.x0.copy()
+        x[self.na:] += (slide, gap)
+        if self.kernel is not None:
+            self.kernel.update(x, self.box, rebuild=True)
+            g = self.kernel.gradient()
+        else:
+            from hydrogel_dolfinx import neighbors
+            from hydrogel_dolfinx.contact import node_pair
+
+            law = self.law["law"]
+            pairs = neighbors.allocate(x, self.owner, self.box, law.rc, 0.0).pairs
+            g = node_pair.gradient(law, x, pairs, self.box)
+        f = -g[self.na:].sum(axis=0)
+        return float(f[0]), float(f[1])
+
+    def gap_at(self, pressure, lo, hi):
+        """The gap at which F_n / LENGTH = pressure (bisection; F_n falls with the gap)."""
+        target = pressure * LENGTH
+        for _ in range(80):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if self.forces(mid, 0.0)[1] > target else (lo, mid)
+        return 0.5 * (lo + hi)
+
+
+def _case(law, h, pressure, stretch, ratio):
+    s = stretch * h
+    pair = Pair(s, ratio * s, law, stretch)
+    if law["kind"] == "barrier":
+        gap = pair.gap_at(pressure, 1e-6 * law["dhat"], law["dhat"])
+    else:
+        gap = pair.gap_at(pressure, 0.2 * law["law"].R, law["law"].rc)
+    slides = np.linspace(0.0, 2 * s, SAMPLES)
+    f = np.array([pair.forces(gap, t) for t in slides])
+    return {"gap": gap, "spacing": s, "slide": slides.tolist(), "ft": f[:, 0].tolist(),
+            "fn": f[:, 1].tolist(), "friction": float(np.abs(f[:, 0]).max() / f[:, 1].mean())}
+
+
+def _laws(h, j0):
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.contact.barrier_item import stiffness
+    from hydrogel_dolfinx.contact.node_pair import ContactLaw
+
+    out = {"node pairs": {"kind": "node_pair", "law": ContactLaw(V0=h * h, R=0.6)}}
+    for dhat in DHATS:
+        out[f"barrier {dhat:g}"] = {"kind": "barrier", "dhat": dhat, "stiffness": stiffness(
+            dhat, PackingConfig().barrier_pressure, j0)}
+    return out
+
+
+def run(args) -> None:
+    from hydrogel_dolfinx.monolith import free_swelling_ratio
+
+    j0 = free_swelling_ratio(N_OMEGA)
+    stretch = np.sqrt(j0)
+    data = {"machine": harness.machine(), "j0": j0, "cases": []}
+    for h in SPACINGS:
+        for name, law in _laws(h, j0).items():
+            for pressure in PRESSURES:
+                for registry, ratio in (("commensurate", 1.0),
+                                        ("incommensurate", INCOMMENSURATE)):
+                    case = _case(law, h, pressure, stretch, ratio)
+                    case.update(law=name, h=h, pressure=pressure, registry=registry,
+                                dhat=law.get("dhat"))
+                    print(f"{name:14s} h={h:<6g} p={pressure:<4g} {registry:15s} gap="
+                          f"{case['gap']:.4f} friction={case['friction']:.3f}", flush=True)
+                    data["cases"].append(case)
+    harness.write_data(NAME, data)
+
+
+def report(args) -> list[Path]:
+    import matplotlib.pyplot as plt
+
+    data = harness.read_data(NAME)
+    cases = data["cases"]
+    out = harness.output_dir(NAME)
+    lines = [f"Flat-on-flat slide at a fixed gap (NΩ = 1/133, J0 = {data['j0']:.4f}; B "
+             f"{LENGTH:g} long); the friction is max |F_t| / mean F_n over a slide of two node "
+             f"spacings. Machine "
+             f"{harness.machine_line(data['machine'])}.", ""]
+    rows = []
+    for c in cases:
+        if c["registry"] != "commensurate":
+            continue
+        inc = next(d for d in cases if d["registry"] == "incommensurate" and d["law"] == c["law"]
+                   and d["h"] == c["h"] and d["pressure"] == c["pressure"])
+        scale = c["dhat"] if c["dhat"] else 0.6
+        rows.append([c["law"], f"{c['h']:g}", f"{c['spacing']:.3f}", f"{c['pressure']:g}",
+                     f"{c['gap']:.4f}", f"{c['gap'] / c['spacing']:.3f}",
+                     f"{scale / c['spacing']:.2f}", f"{c['friction']:.3g}",
+                     f"{inc['friction']:.3g}"])
+    lines += harness.table(["law", "h (dry)", "spacing √J0·h", "p (NkT)", "gap", "gap/spacing",
+                            "range/spacing (R or d̂)", "friction, commensurate",
+                            "friction, incommensurate"], rows) + [""]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, registry in zip(axes, ("commensurate", "incommensurate"), strict=True):
+        for c in cases:
+            if c["registry"] == registry and c["h"] == 0.07 and c["pressure"] == 3.0:
+                s = np.asarray(c["slide"]) / c["spacing"]
+                ax.plot(s, np.asarray(c["ft"]) / np.mean(c["fn"]), label=c["law"])
+        ax.set(title=f"{registry}, h = 0.07, p = 3 NkT", xlabel="slide / node spacing")
+        ax.axhline(0.0, color="0.7", lw=0.8)
+    axes[0].set_ylabel("F_t / F_n")
+    axes[0].legend(frameon=False)
+    fig.tight_layout()
+    return [harness.write_report(out / "contact_friction.md", lines, force=args.force),
+            harness.save_figure(fig, out / "contact_friction.png")]
+
+
+if __name__ == "__main__":
+    raise SystemExit(harness.main(__doc__, run, report))
