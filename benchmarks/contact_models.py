@@ -10,8 +10,8 @@ free swelling to Π = 10 NkT with μ at every state:
 Per variant and NΩ: μ(Π) binned in 1-NkT bins over the tangent states (mean ± s.e. over the
 states of all seeds), Π(φ) against the monolith, the skin fraction 1 − A_gel/A_cell, the
 contact layer's own stress and energy against the network's, Newton iterations per accepted
-step and wall time per run. The skin-free μ(Π) is the extrapolation of the barrier's bins to
-d̂ = 0 (weighted least squares, linear in d̂, over the d̂ that reached the bin).
+step and wall time per run. A line through the barrier's bins in d̂ gives a value at d̂ = 0
+(weighted least squares over the d̂ that reached the bin): an assumed trend, not a limit.
 
     python benchmarks/contact_models.py [--seeds 1-6] [--workers 2] [--only NAME,...]
     python benchmarks/contact_models.py --report-only
@@ -277,8 +277,12 @@ def report(args) -> list[Path]:
                             "wall per run (s)"], _summary_rows(groups)) + [""]
     for n_omega in N_OMEGAS:
         names = [VARIANTS[v][1] for v in VARIANTS if v.startswith("barrier") and "_h" not in v]
-        lines += [f"### μ(Π) as d̂ → 0, NΩ = {n_omega} (default mesh)", ""]
-        lines += harness.table(["Π bin", *names, "extrapolated to d̂ = 0"],
+        lines += [f"### μ(Π) as d̂ → 0, NΩ = {n_omega} (default mesh)", "",
+                  "The last column is the weighted line μ₀ + c d̂ through the d̂ that reached "
+                  "the bin, at d̂ = 0: an assumed trend, not a measured limit (with two d̂ it "
+                  "is the line through them; `contact_friction.md` shows that the barrier's "
+                  "discretisation friction does not vanish as d̂ → 0).", ""]
+        lines += harness.table(["Π bin", *names, "linear in d̂, at d̂ = 0"],
                                _extrapolate(groups, n_omega, edges)) + [""]
         lines += [f"### μ(Π), every variant, NΩ = {n_omega}", ""]
         rows = [[f"{lo:g}–{hi:g}"] for lo, hi in zip(edges[:-1], edges[1:], strict=True)]

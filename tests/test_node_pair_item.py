@@ -121,3 +121,34 @@ def test_interpenetrating_particles_are_outside_the_domain():
     assert model.solver.energy() == np.inf
     with pytest.raises(DomainError, match="interpenetrate"):
         model.equilibrate()
+
+
+def test_a_pair_list_rebuilt_within_a_solve_gets_a_matrix_of_its_own(monkeypatch):
+    """Couplings added to a matrix that lacks them make PETSc reallocate it row by row
+    (0.4–0.9 s per rebuild at 36 particles, and a new MUMPS analysis): when the neighbour
+    list is rebuilt during a solve, the next Jacobian must go to a matrix of the new pattern,
+    and no matrix may grow after it is made."""
+    from hydrogel_dolfinx.solver.items import pattern_key
+    from hydrogel_dolfinx.solver.minimiser import Equilibrium
+
+    pending, grown = [], []
+    jacobian, assemble = Equilibrium._jacobian, Equilibrium.assemble_hessian
+
+    def watched_jacobian(self, snes, x, A, P):
+        self._set_state(x)
+        pending.append(pattern_key(self.items) != self._pattern)
+        return jacobian(self, snes, x, A, P)
+
+    def watched_assemble(self, A=None):
+        before = None if A is None else A.getInfo()["nz_allocated"]
+        A = assemble(self, A)
+        if before is not None:
+            grown.append(A.getInfo()["nz_allocated"] - before)
+        return A
+
+    monkeypatch.setattr(Equilibrium, "_jacobian", watched_jacobian)
+    monkeypatch.setattr(Equilibrium, "assemble_hessian", watched_assemble)
+    config = PackingConfig(n=2, n_omega=1 / 20, surface_spacing=0.1, jitter=0.0)
+    squeezed_pair(config, gap=0.5 * config.contact_law.rc, steps=6)
+    assert sum(pending) > 0  # the case arose: rebuilds within solves
+    assert grown and max(grown) == 0

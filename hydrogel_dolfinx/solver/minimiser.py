@@ -226,6 +226,12 @@ class Equilibrium:
 
     def _jacobian(self, snes, x, A, P) -> None:
         self._set_state(x)
+        if pattern_key(self.items) != self._pattern:
+            # an item's couplings changed within this solve (a neighbour list rebuilt): a
+            # matrix of the new pattern, for inserting them into the old one reallocates
+            # row by row (0.4–0.9 s per change at 36 particles)
+            A = self._matrix()
+            snes.setJacobian(self._jacobian, A, A)
         self.assemble_hessian(A)
         fnorm = snes.getFunctionNorm()
         shift = self.shift_factor * fnorm * min(1.0, fnorm / self.shift_reference)
