@@ -33,7 +33,7 @@ NAME = "engine"
 OUT = harness.OUTPUT / NAME
 BASELINE = "baafa6b"
 COMMAND = ["compress", "--n", "4", "--seed", "1", "--n-omega", "1/133", "--target-pressure",
-           "4", "--quiet", "--no-progress"]
+           "4", "--no-progress"]  # not --quiet: the log counts the rejected steps
 PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options), (...))
     "engine": (("baseline", "baseline", []), ("package", "package", [])),
     "predictor": (("affine", "package", ["--predictor", "affine"]),
