@@ -9,6 +9,7 @@ principal-stretch ratio ≈ 2.4; Hong, Zhao & Suo 2009). The figure draws the cr
 the first run that has one.
 
     python benchmarks/high_pressure.py [--workers 2] [--seeds 1-3] [--report-only]
+    python benchmarks/high_pressure.py --seeds 1-2 --finished-only   # what is done so far
 
 Runs in ``output/high_pressure/runs`` (resumable); raw results (per state: Π, φ, λ₁/λ₂,
 self-contacts, iterations) in ``benchmarks/data/high_pressure.json``.
@@ -50,10 +51,18 @@ def run(args) -> None:
                       extra=["--contact", "barrier", "--barrier-width", str(DHAT),
                              "--no-shear", "--snapshots", ""])
 
-    with ThreadPoolExecutor(args.workers) as pool:
-        paths = list(pool.map(one, jobs))
-    harness.check_runs(paths)
-    data = {"runs": {}}
+    interrupted = []
+    if args.finished_only:  # what is on disk, nothing started or resumed
+        paths = [OUT / "runs" / _name(*job) for job in jobs]
+        done = [(j, p) for j, p in zip(jobs, paths, strict=True) if (p / "run.json").exists()
+                and load_run(p)["status"] != "running"]
+        interrupted = [p.name for p in paths if p not in {q for _, q in done}]
+        jobs, paths = [j for j, _ in done], [q for _, q in done]
+    else:
+        with ThreadPoolExecutor(args.workers) as pool:
+            paths = list(pool.map(one, jobs))
+        harness.check_runs(paths)
+    data = {"runs": {}, "left_out": interrupted}
     for (n, n_omega, seed), path in zip(jobs, paths, strict=True):
         r = load_run(path)
         data["runs"][path.name] = {
@@ -177,6 +186,9 @@ def report(args) -> list[Path]:
              f"near λ₁/λ₂ ≈ {CREASE_RATIO:g}.", ""]
     lines += harness.table(["run", "status", "Π reached", "φ reached", "largest λ₁/λ₂",
                             "first self-contact", "smallest gap / d̂", "wall (s)"], rows) + [""]
+    if data.get("left_out"):
+        lines += [f"Not finished when these data were collected (left out): "
+                  f"{', '.join(data['left_out'])}.", ""]
     d = data.get("distortion")
     if d:
         lines += [f"The most distorted cell of all last states ({d['run']}): λ₁/λ₂ = "
@@ -191,6 +203,8 @@ def report(args) -> list[Path]:
 def options(p) -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seeds", default="1-3")
+    p.add_argument("--finished-only", action="store_true",
+                   help="collect the finished runs on disk; start or resume none")
 
 
 if __name__ == "__main__":
