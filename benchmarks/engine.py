@@ -21,6 +21,7 @@ and per state above Π = 0.5), factorisations, wall time, and the final Π and �
 
 from __future__ import annotations
 
+import os
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -58,8 +59,6 @@ def _compress(name: str, code: str, extra: list[str]) -> Path:
     out.parent.mkdir(parents=True, exist_ok=True)
     tree = _baseline_tree() if code == "baseline" else harness.ROOT
     env = {"PYTHONPATH": str(tree)}
-    import os
-
     with open(out.parent / f"{name}.log", "w") as log:
         subprocess.run([sys.executable, "-m", "hydrogel_dolfinx.cli", *COMMAND, *extra,
                         "--out", str(out)], cwd=tree, env={**os.environ, **env}, stdout=log,

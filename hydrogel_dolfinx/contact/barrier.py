@@ -22,12 +22,14 @@ measure ``|v - u|`` when ``v``'s closest point on them is ``u``, so the sum coun
 twice: a vertex at a fixed gap ``d`` above a flat surface of node spacing ``h`` has between 1 and
 2.6 × ``w kappa b(d)`` as it slides past a node (probe: ``dhat = 0.1``, ``h = 0.2``,
 ``d = 0.05``), within a lateral window of ``sqrt(dhat^2 - d^2)`` of each node. That is a ripple
-of the energy along the surface — tangential forces, a friction of the discretisation — whose
-share of a contact's positions, and whose work per node passed against the normal load, are
-both O(dhat/h): it vanishes in the model's limit dhat → 0 at fixed h, which the studies
-extrapolate to. Three ways to remove it were tried and rejected: ipctk's ``OGC`` collision set
-(mutually feasible closest features) makes ``E`` discontinuous — it jumps by ~15 % between
-neighbouring positions of two touching circles, and Newton's line search stalled on it; its
+of the energy along the surface — tangential forces, a friction of the discretisation. Its
+window shrinks with dhat but its force does not: sliding a flat surface over another with the
+nodes in registry meets up to 0.14–0.31 of the normal force for every dhat = 0.1 … 0.01 and
+h = 0.1 … 0.035 (``benchmarks/contact_friction.py``), so it does not vanish as dhat → 0 and
+barrier facets slip less than frictionless ones would. Three ways to remove it were tried
+and rejected: ipctk's ``OGC`` collision set (mutually feasible closest features) makes
+``E`` discontinuous — it jumps by ~15 % between neighbouring positions of two touching
+circles, and Newton's line search stalled on it; its
 ``IMPROVED_MAX_APPROX`` set drops to 0 × above a node of a flat surface; and subtracting each
 node shared by two counted edges once (exact for flat and convex surfaces) leaves
 ``-b(|v - u|)`` uncompensated at concave nodes, a strongly concave energy on which the
