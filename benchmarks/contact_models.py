@@ -27,6 +27,7 @@ from pathlib import Path
 
 import harness
 import numpy as np
+import runsets
 
 NAME = "contact_models"
 OUT = harness.OUTPUT / NAME
@@ -81,99 +82,19 @@ def run(args) -> None:
     harness.check_runs(paths)
     data = harness.read_data(NAME, required=False) or {"runs": {}}
     for (variant, n_omega, seed), path in zip(jobs, paths, strict=True):
-        data["runs"][path.name] = _collect(path, variant, n_omega, seed)
+        data["runs"][path.name] = runsets.collect(path, COLUMNS, variant=variant,
+                                                  n_omega=n_omega, seed=seed)
     harness.write_data(NAME, data)
-    facets = data.setdefault("facets", {})
-    for path in paths:
-        for state in sorted((path / "snapshots").glob("*.npz")):
-            key = f"{path.name}/{state.stem}"
-            if key not in facets:
-                facets[key] = _facet_summary(path, state)
-                harness.write_data(NAME, data)  # a long stage: keep what is done
-
-
-FACET_KEYS = ("phi", "pressure", "n_fit", "slip_A", "strain_B_vertex", "delaunay_std")
-
-
-def _facet_summary(path: Path, state: Path) -> dict:
-    """Slip A, facet strain B (between network vertices) and the Delaunay spread of one
-    snapshot (one shear step ε = 1e-4), if it is a tangent state; else ``tangent: False``."""
-    import json
-
-    from mpi4py import MPI
-
-    from hydrogel_dolfinx.analysis.state import analyse_state, summary
-    from hydrogel_dolfinx.model import PackingModel
-
-    with np.load(state) as f:
-        row = json.loads(str(f["row"]))
-    if not harness.is_tangent(row):
-        return {"tangent": False}
-    model = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
-    s = summary(analyse_state(model, 1e-4))
-    model.close()
-    return {"tangent": True, **{k: s[k] for k in FACET_KEYS}}
-
-
-def _collect(path: Path, variant: str, n_omega: str, seed: int) -> dict:
-    from hydrogel_dolfinx.analysis.statistics import load_run
-
-    r = load_run(path)
-    cols = r["columns"]
-    return {"variant": variant, "n_omega": n_omega, "seed": seed, "status": r["status"],
-            "wall_s": r["info"].get("wall_s"), "dofs": r["info"].get("mesh", {}).get("dofs"),
-            "columns": {k: cols[k].tolist() for k in COLUMNS if k in cols}}
+    runsets.add_facet_summaries(NAME, data, paths)
 
 
 # -- the report ------------------------------------------------------------------------------
-def _states(runs: list[dict], key: str) -> tuple[np.ndarray, np.ndarray]:
-    """(Π, value) of the tangent states of ``runs`` (for μ) or of all states."""
-    P, V = [], []
-    for r in _with_rows(runs):
-        c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
-        keep = harness.tangent(c["mu_linear"], c["mu_step"]) if key == "mu_linear" else \
-            np.isfinite(c[key])
-        P.append(c["pressure"][keep])
-        V.append(c[key][keep])
-    return (np.concatenate(P), np.concatenate(V)) if P else (np.zeros(0), np.zeros(0))
-
-
-def _with_rows(runs: list[dict]) -> list[dict]:
-    """The runs that have states (one that failed at its first state has none)."""
-    return [r for r in runs if r["columns"].get("pressure")]
-
-
-def _binned(runs: list[dict], key: str, edges: np.ndarray) -> list[tuple[float, float, int]]:
-    P, V = _states(runs, key)
-    out = []
-    for lo, hi in zip(edges[:-1], edges[1:], strict=True):
-        v = V[(P >= lo) & (P < hi)]
-        se = float(v.std(ddof=1) / np.sqrt(v.size)) if v.size > 1 else float("nan")
-        out.append((float(v.mean()) if v.size else float("nan"), se, int(v.size)))
-    return out
-
-
-def _at_target(run: dict, key: str) -> float:
-    """``key`` at Π = 10 (linear in Π between the two states around it; nan short of it)."""
-    if not _with_rows([run]):
-        return float("nan")
-    c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in run["columns"].items()}
-    P, V = c["pressure"], c[key]
-    if P.max() < TARGET:
-        return float("nan")
-    i = int(np.argmax(P >= TARGET))
-    if i == 0:
-        return float(V[0])
-    t = (TARGET - P[i - 1]) / (P[i] - P[i - 1])
-    return float(V[i - 1] + t * (V[i] - V[i - 1]))
-
-
 def _summary_rows(groups: dict) -> list[list]:
     rows = []
     for (variant, n_omega), runs in groups.items():
         its, steps, walls, dev, share = [], 0, [], [], []
-        for r in _with_rows(runs):
-            c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
+        for r in runsets.with_rows(runs):
+            c = runsets.arrays(r)
             its.append(c["snes_iterations"][1:].sum())
             steps += max(c["snes_iterations"].size - 1, 0)
             walls.append(harness.num(r["wall_s"]))
@@ -182,8 +103,9 @@ def _summary_rows(groups: dict) -> list[list]:
             share += list(c["pressure_contact"][loaded] / c["pressure"][loaded])
         done = sum(r["status"] == "completed" for r in runs)
         rows.append([VARIANTS[variant][1], n_omega, f"{done} of {len(runs)}",
-                     harness.mean_se([_at_target(r, "skin_fraction") for r in runs]),
-                     harness.mean_se([_at_target(r, "phi") for r in runs]),
+                     harness.mean_se([runsets.at_pressure(r, "skin_fraction", TARGET)
+                                      for r in runs]),
+                     harness.mean_se([runsets.at_pressure(r, "phi", TARGET) for r in runs]),
                      f"{100 * np.mean(dev):+.2f} % (max {100 * np.min(dev):+.2f} %)" if dev
                      else "—",
                      f"{np.nanmax(share):.2e}" if share else "—",
@@ -195,7 +117,8 @@ def _extrapolate(groups: dict, n_omega: str, edges) -> list[list]:
     """Per Π bin: the barrier's μ at each d̂ on the default mesh and the weighted linear fit
     μ(d̂) = μ₀ + c d̂, μ₀ ± its standard error."""
     variants = [v for v in VARIANTS if v.startswith("barrier") and "_h" not in v]
-    series = {v: _binned(groups.get((v, n_omega), []), "mu_linear", edges) for v in variants}
+    series = {v: runsets.binned(groups.get((v, n_omega), []), "mu_linear", edges)
+              for v in variants}
     rows = []
     for b, (lo, hi) in enumerate(zip(edges[:-1], edges[1:], strict=True)):
         pts = [(_dhat(v), *series[v][b]) for v in variants if series[v][b][2] > 1]
@@ -219,13 +142,13 @@ def _figure(groups: dict, edges, path: Path) -> Path:
     mid = 0.5 * (edges[:-1] + edges[1:])
     for (variant, n_omega), runs in sorted(groups.items()):
         style = "--" if n_omega == "1/20" else "-"
-        b = np.array(_binned(runs, "mu_linear", edges))
+        b = np.array(runsets.binned(runs, "mu_linear", edges))
         axes[0].errorbar(mid, b[:, 0], yerr=b[:, 1], ls=style, marker="o", ms=3,
                          label=f"{VARIANTS[variant][1]}, NΩ = {n_omega}")
-        P, S = _states(runs, "skin_fraction")
+        P, S = runsets.states(runs, "skin_fraction")
         order = np.argsort(P)
         axes[1].plot(P[order], S[order], ".", ms=2)
-        P, phi = _states(runs, "phi")
+        P, phi = runsets.states(runs, "phi")
         axes[2].plot(phi, P, ".", ms=2)
     axes[0].set(xlabel="Π / NkT", ylabel="μ / NkT (tangent states, 1-NkT bins)")
     axes[1].set(xlabel="Π / NkT", ylabel="skin fraction 1 − A_gel/A_cell", yscale="log")
@@ -291,7 +214,8 @@ def report(args) -> list[Path]:
             if w != n_omega:
                 continue
             header.append(VARIANTS[variant][1])
-            for row, (m, s, n) in zip(rows, _binned(runs, "mu_linear", edges), strict=True):
+            bins = runsets.binned(runs, "mu_linear", edges)
+            for row, (m, s, n) in zip(rows, bins, strict=True):
                 row.append(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—")
         lines += harness.table(header, rows) + [""]
     lines += _facet_lines(data)

@@ -29,6 +29,7 @@ from __future__ import annotations
 
 import math
 import time
+from collections.abc import Callable, Sequence
 from typing import TYPE_CHECKING
 
 import harness
@@ -111,12 +112,29 @@ def run_newton(model: PackingModel, budget: float) -> dict:
 
 def run_gd(model: PackingModel, budget: float) -> dict:
     c = Counted(model)
-    m = _mass(model)
-    x = model.u.x.array.copy()
+    x, _ = gradient_descent(c, model.u.x.array.copy(), model.solver.atol, budget)
+    return _summary(c, x, model.solver.atol)
+
+
+def gradient_descent(c: Counted, x: np.ndarray, atol: float, budget: float,
+                     on_level: Callable | None = None, levels: Sequence[float] = ()
+                     ) -> tuple[np.ndarray, str]:
+    """Mass-preconditioned gradient descent with Armijo backtracking from ``x`` until
+    ‖∇E‖ ≤ atol or ``budget`` wall seconds; ``on_level(level, x)`` is called the first time
+    the residual drops below each of ``levels``. Returns the last iterate and why it stopped
+    (``converged``, ``budget``, or ``line search``: no step down to 1e-14 decreased E)."""
+    m = _mass(c.model)
+    pending = sorted(levels, reverse=True)
     e, g = c.energy(x), c.gradient(x)
     eta = 1e-3
-    atol = model.solver.atol
-    while np.linalg.norm(g) > atol and c.elapsed() < budget:
+    while True:
+        r = np.linalg.norm(g)
+        while pending and r <= pending[0]:
+            on_level(pending.pop(0), x)
+        if r <= atol:
+            return x, "converged"
+        if c.elapsed() >= budget:
+            return x, "budget"
         d = -g / m
         slope = float(g @ d)
         while True:
@@ -128,11 +146,10 @@ def run_gd(model: PackingModel, budget: float) -> dict:
             if eta < 1e-14:
                 break
         if eta < 1e-14:
-            break
+            return x, "line search"
         x, e = trial, et
         g = c.gradient(x)
         eta *= 1.5
-    return _summary(c, x, atol)
 
 
 def run_fire(model: PackingModel, budget: float) -> dict:

@@ -13,6 +13,8 @@ from mpi4py import MPI
 from hydrogel_dolfinx.analysis.state import (
     analyse_state,
     facet_vertices,
+    junction_node_stretch,
+    junction_nodes,
     pressure_by_facet_count,
     summary,
     vertex_stretch,
@@ -98,6 +100,29 @@ def test_vertex_stretch_of_exact_motions(analysed):
     np.testing.assert_allclose(dV, EPS * V * D, rtol=0, atol=1e-15 * np.abs(a.box).max())
     theta_v = np.arctan2(chord[:, 1], chord[:, 0])
     np.testing.assert_allclose(affine, np.cos(2 * theta_v), rtol=0, atol=1e-9)
+
+
+def test_junction_node_stretch_of_exact_motions(analysed):
+    model, a, _ = analysed
+    rc, D = model.law.rc, np.array([1.0, -1.0])
+
+    def stretch(du, dbox):
+        return junction_node_stretch(a.facets, a.x, du, a.owner, a.box, dbox, rc)
+
+    assert np.all(np.isfinite(stretch(a.du, a.dbox)))
+    shift = np.broadcast_to([0.3, -0.2], a.x.shape)
+    assert np.abs(stretch(shift, np.zeros(2))).max() < 1e-14
+    # the node of each vertex is a surface node next to it, moving with it under an affine
+    # map, so ε_L = ε cos 2θ of the node chord exactly
+    du, dbox = EPS * a.x * D, EPS * a.box * D
+    Y, dY = junction_nodes(a.facets, a.x, du, a.owner, a.box, dbox, rc)
+    V, _ = facet_vertices(a.facets, du, a.box, dbox, rc)
+    assert np.linalg.norm(Y - V, axis=-1).max() < rc
+    np.testing.assert_allclose(dY, EPS * Y * D, rtol=0, atol=1e-15 * np.abs(a.box).max())
+    chord = Y[:, 1] - Y[:, 0]
+    np.testing.assert_allclose(stretch(du, dbox) / EPS,
+                               np.cos(2 * np.arctan2(chord[:, 1], chord[:, 0])),
+                               rtol=0, atol=1e-9)
 
 
 def test_particle_pressures_average_to_the_network_pressure(analysed):

@@ -15,6 +15,7 @@ from hydrogel_dolfinx import neighbors
 from hydrogel_dolfinx.analysis.centroids import delaunay_strain, periodic_delaunay
 from hydrogel_dolfinx.analysis.facets import (
     contact_partner,
+    contact_triangles,
     facet_counts,
     facet_kinematics,
     facet_network,
@@ -169,6 +170,12 @@ def test_affine_field_gives_facet_strain_cos2theta(kind, nx, ny, phase, swap, an
     dbox = EPS * box * np.array([1.0, -1.0])  # the cell deforms with the same E
     k = facet_kinematics(facets, x, du, c, c @ E.T, box, dbox=dbox)
     assert np.allclose(k["eps_L"] / EPS, np.cos(2 * k["theta"]), rtol=0, atol=1e-9)
+    # an affine field shears the gap between the sides and nothing else: no slip is left
+    if np.abs(np.sin(2 * k["theta"])).max() > 0.1:  # t·E·n = ε sin 2θ: the gap is sheared
+        assert np.abs(k["jump"]).max() > 1e-3 * EPS
+    assert np.allclose(k["jump"], k["gap_jump"], rtol=0, atol=1e-12 * EPS)
+    assert np.allclose(k["omega"], k["jump"] / k["separation"], rtol=1e-14, atol=0)
+    assert np.all(k["distance"] >= np.abs(k["separation"]) * (1 - 1e-14))
 
 
 @pytest.mark.parametrize("kind,nx,ny,phase,swap,angles", SQUARE + HEX)
@@ -194,6 +201,29 @@ def test_rigid_translations_give_slip_sin2theta(kind, nx, ny, phase, swap, angle
     assert "omega_centroid" not in k_flip
 
 
+@pytest.mark.parametrize("kind,nx,ny,phase,swap,angles", SQUARE + HEX)
+def test_contact_triangles_of_a_lattice(kind, nx, ny, phase, swap, angles):
+    x, owner, c, box = lattice(kind, nx, ny, phase, rho=RHO if kind == "square" else 2 * RHO,
+                               swap=swap)
+    facets = network(x, owner, box)
+    # centroids handed over in other images than their nodes: the same triangles
+    c_img = c + np.random.default_rng(4).integers(-1, 2, size=c.shape) * box
+    tri, img = contact_triangles(facets, x, c_img, box)
+    if kind == "square":  # four-particle vertices only: no three particles touch mutually
+        assert tri.shape == (0, 3)
+        return
+    # a hexagonal packing: the contact triangles are the 2N Delaunay triangles, tiling the cell
+    n = c.shape[0]
+    assert tri.shape == (2 * n, 3)
+    X = wrap(c_img, box)[tri] + img * box
+    e1, e2 = X[:, 1] - X[:, 0], X[:, 2] - X[:, 0]
+    area = 0.5 * np.abs(e1[:, 0] * e2[:, 1] - e1[:, 1] * e2[:, 0])
+    assert np.isclose(area.sum(), box.prod(), rtol=1e-12)
+    assert np.allclose(area, area[0], rtol=1e-12)
+    strain = delaunay_strain(c_img, c_img @ E.T, box, EPS, tri, img)
+    assert np.allclose(strain["strain"], 1.0, rtol=0, atol=1e-9)
+
+
 def test_fit_amplitude_recovers_amplitude_within_ci():
     rng = np.random.default_rng(2)
     theta = rng.uniform(0, np.pi, 400)
@@ -207,6 +237,14 @@ def test_fit_amplitude_recovers_amplitude_within_ci():
         assert 0.8 < half / (1.97 * sigma / np.sqrt(n / 2)) < 1.25
     a, half, n = fit_amplitude([0.1, 0.5, np.nan], [1.0, np.nan, 2.0], np.sin)
     assert n == 1 and np.isfinite(a) and half == np.inf
+    # weights: equal weights change nothing; a weight is a repeated observation
+    y = a_true * np.sin(2 * theta) + sigma * rng.standard_normal(theta.size)
+    assert np.allclose(fit_amplitude(theta, y, "sin", weights=np.full(theta.size, 3.0)),
+                       fit_amplitude(theta, y, "sin"), rtol=1e-12, atol=0)
+    twice = np.r_[theta, theta[:50]], np.r_[y, y[:50]]
+    w = np.r_[np.full(50, 2.0), np.ones(theta.size - 50)]
+    assert np.isclose(fit_amplitude(theta, y, "sin", weights=w)[0],
+                      fit_amplitude(*twice, "sin")[0], rtol=1e-12)
 
 
 def perturbed_lattice(nx, ny, amp, seed=3):

@@ -64,6 +64,20 @@ def test_homogeneous_states_give_exact_fields(degree, tmp_path):
     t = np.array([[0.1, -0.2], [0.3, 0.0], [-0.5, 0.25], [0.0, 1.0]])
     shift = t[model.particle_of_dof].ravel()
     assert np.abs(centroid_increments(model, shift) - t).max() < 1e-13
+    for definition in ("j-weighted", "dry"):
+        assert np.abs(centroid_increments(model, shift, definition) - t).max() < 1e-13
+    # homogeneous swelling: the dry-mass centroid is the same point
+    assert np.abs(particle_centroids(model, dry=True) - c).max() < 1e-12
+    # a dilating, non-affine δu: the exact increment is the derivative of the centroid (its
+    # error against the central difference is O(h²)), the J-weighted mean of δu is not
+    x0 = model.positions()
+    field = np.column_stack([x0[:, 0] ** 2, x0[:, 0] * x0[:, 1]])
+    diff = _centroid_difference(model, field, 1e-5)
+    exact = centroid_increments(model, field.ravel())
+    weighted = centroid_increments(model, field.ravel(), "j-weighted")
+    scale = np.abs(diff).max()
+    assert np.abs(exact - diff).max() < 1e-7 * scale
+    assert np.abs(weighted - diff).max() > 1e-2 * scale
     # the writer takes P1 and P2 fields (vector fields at the vertices)
     with FieldWriter(tmp_path / "homogeneous.pvd", model) as writer:
         writer.write(0.0, fields)
@@ -228,3 +242,14 @@ def test_parallel_file_matches_serial_fields(tmp_path_factory):
         dist, _ = cKDTree(_wrapped_positions(serial)).query(data["points"])
         assert data["points"].shape[0] == serial.X.shape[0] and dist.max() < 1e-12
     comm.barrier()
+
+
+def _centroid_difference(model, field, h):
+    """(c(u + h δu) − c(u − h δu)) / 2h for δu = ``field`` (per dof row)."""
+    u0 = model.u.x.array.copy()
+    out = []
+    for sign in (1.0, -1.0):
+        model.u.x.array[:] = u0 + sign * h * field.ravel()
+        out.append(particle_centroids(model))
+    model.u.x.array[:] = u0
+    return (out[0] - out[1]) / (2.0 * h)

@@ -34,11 +34,12 @@ from numpy.typing import ArrayLike, NDArray
 from scipy import stats
 from scipy.optimize import linear_sum_assignment
 
-from hydrogel_dolfinx.periodic import minimum_image, validate_box
+from hydrogel_dolfinx.periodic import minimum_image, validate_box, wrap
 
 __all__ = [
     "Facet",
     "contact_partner",
+    "contact_triangles",
     "facet_counts",
     "facet_kinematics",
     "facet_network",
@@ -235,6 +236,55 @@ def facet_counts(facets: list[Facet], n_particles: int) -> NDArray[np.int64]:
     ).astype(np.int64)
 
 
+def contact_triangles(
+    facets: list[Facet], x: ArrayLike, centroids: ArrayLike, box: ArrayLike
+) -> tuple[NDArray[np.int64], NDArray[np.int64]]:
+    """Triangles of three mutually touching particles: ``(T, 3)`` particle indices and
+    ``(T, 3, 2)`` image shifts relative to ``wrap(centroids)``, the format of
+    :func:`~hydrogel_dolfinx.analysis.centroids.periodic_delaunay`, so that
+    :func:`~hydrogel_dolfinx.analysis.centroids.delaunay_strain` takes them as they are.
+
+    Each facet ``(k, l)`` joins the images of ``c_k`` and ``c_l`` nearest its two sides (so
+    ``centroids`` may be in any image); a triangle is a closed loop of three such joins (a pair
+    touching through two images gives two joins). A four-particle vertex gives no triangle,
+    so these need not tile the cell.
+    """
+    x = np.asarray(x, dtype=np.float64)
+    c = np.asarray(centroids, dtype=np.float64).reshape(-1, 2)
+    box = validate_box(box)
+    adj: dict[int, set[tuple[int, tuple[int, int]]]] = {}
+    for fac in facets:
+        k, j = fac.particles
+        mk = x[fac.nodes[0]].mean(axis=0)
+        ml = x[fac.nodes[1]].mean(axis=0) + fac.shift * box
+        # c_l's image next to side l, seen from c_k's image next to side k
+        rel = (ml + minimum_image(c[j] - ml, box)) - (mk + minimum_image(c[k] - mk, box))
+        s = tuple(int(v) for v in np.rint((rel - (c[j] - c[k])) / box))
+        adj.setdefault(k, set()).add((j, s))
+        adj.setdefault(j, set()).add((k, (-s[0], -s[1])))
+    seen, tris, shifts = set(), [], []
+    for k, joins in adj.items():
+        for (j, s1) in joins:
+            for (m, s2) in joins:
+                if m == j and s1 == s2:
+                    continue
+                if (m, (s2[0] - s1[0], s2[1] - s1[1])) not in adj.get(j, ()):
+                    continue
+                verts = [(k, (0, 0)), (j, s1), (m, s2)]
+                first = min(verts)
+                key = tuple(sorted((v, (a - first[1][0], b - first[1][1]))
+                                   for v, (a, b) in verts))
+                if key in seen:
+                    continue
+                seen.add(key)
+                tris.append([v for v, _ in key])
+                shifts.append([sh for _, sh in key])
+    tri = np.array(tris, dtype=np.int64).reshape(-1, 3)
+    stored = np.array(shifts, dtype=np.int64).reshape(-1, 3, 2)
+    wrapped = np.rint((wrap(c, box) - c) / box).astype(np.int64)
+    return tri, stored - wrapped[tri]
+
+
 def facet_kinematics(
     facets: list[Facet],
     x: ArrayLike,
@@ -266,8 +316,14 @@ def facet_kinematics(
     ``d_centroids`` (may be None) gives the centroid-based slip
     ``omega_centroid = t . (dc_l - dc_k) / (n . (c_l - c_k))`` for comparison.
 
+    The parts of ``omega``, for other readings of the slip: ``jump`` = t·(<du>_l − <du>_k)
+    (the raw tangential jump), ``separation`` = n·(c_l − c_k), ``distance`` = |c_l − c_k|,
+    and ``gap_jump`` = t·E·(m_l − m_k), the jump an affine ``du = E x`` makes between the two
+    side means ``m`` (the shear of the contact skin, not slip), with ``E = diag(dbox / box)``.
+
     Returns arrays over facets: ``theta``, ``length``, ``t (F, 2)``, ``omega``, ``eps_L``,
-    ``particles (F, 2)``, ``junction (F, 2)`` and, with ``d_centroids``, ``omega_centroid``.
+    ``jump``, ``separation``, ``distance``, ``gap_jump``, ``particles (F, 2)``,
+    ``junction (F, 2)`` and, with ``d_centroids``, ``omega_centroid``.
     """
     x = np.asarray(x, dtype=np.float64)
     du = np.asarray(du, dtype=np.float64)
@@ -277,6 +333,8 @@ def facet_kinematics(
     dc = None if d_centroids is None else np.asarray(d_centroids, dtype=np.float64)
     nf = len(facets)
     omega, omega_c, eps_l = np.empty(nf), np.empty(nf), np.empty(nf)
+    jump, sep_n, dist, gap = np.empty(nf), np.empty(nf), np.empty(nf), np.empty(nf)
+    strain = dbox / box  # diagonal of E
     for f, fac in enumerate(facets):
         (k, j), (nk, nl) = fac.particles, fac.nodes  # j: the docstring's l
         t = fac.t
@@ -288,7 +346,10 @@ def facet_kinematics(
         ck = mk + minimum_image(c[k] - mk, box)
         cl = ml + minimum_image(c[j] + off - ml, box)
         sep = float(n @ (cl - ck))
-        omega[f] = t @ (du_l.mean(axis=0) - du_k.mean(axis=0)) / sep
+        jump[f] = t @ (du_l.mean(axis=0) - du_k.mean(axis=0))
+        omega[f] = jump[f] / sep
+        sep_n[f], dist[f] = sep, float(np.linalg.norm(cl - ck))
+        gap[f] = t @ (strain * (ml - mk))
         if dc is not None:
             sk = np.rint((ck - c[k]) / box)
             sl = np.rint((cl - c[j]) / box)
@@ -302,6 +363,10 @@ def facet_kinematics(
         "t": np.array([fac.t for fac in facets], dtype=np.float64).reshape(nf, 2),
         "omega": omega,
         "eps_L": eps_l,
+        "jump": jump,
+        "separation": sep_n,
+        "distance": dist,
+        "gap_jump": gap,
         "particles": np.array([fac.particles for fac in facets], dtype=np.int64).reshape(nf, 2),
         "junction": np.array([fac.junction for fac in facets], dtype=bool).reshape(nf, 2),
     }
@@ -315,28 +380,31 @@ def fit_amplitude(
     y: ArrayLike,
     basis: str | Callable[[NDArray[np.float64]], NDArray[np.float64]] = "sin",
     confidence: float = 0.95,
+    weights: ArrayLike | None = None,
 ) -> tuple[float, float, int]:
     r"""Least-squares amplitude of ``y = A f(2 theta)``, ``f`` = sin, cos or a callable.
 
-    ``A = sum f y / sum f^2``; with residual variance ``s^2 = sum (y - A f)^2 / (n - 1)`` the
-    standard error is ``s / sqrt(sum f^2)`` and the half-width of the ``confidence`` interval is
-    that times the Student-t quantile with ``n - 1`` degrees of freedom. Non-finite entries are
-    skipped. Returns ``(A, half_width, n)``.
+    ``A = sum w f y / sum w f^2`` (``w = 1`` unless ``weights``, e.g. facet lengths, are
+    given); with residual variance ``s^2 = sum w (y - A f)^2 / (n - 1)`` the standard error is
+    ``s / sqrt(sum w f^2)`` and the half-width of the ``confidence`` interval is that times the
+    Student-t quantile with ``n - 1`` degrees of freedom. Non-finite entries are skipped.
+    Returns ``(A, half_width, n)``.
     """
     funcs = {"sin": np.sin, "cos": np.cos}
     f_of = funcs[basis] if isinstance(basis, str) else basis
     f = np.asarray(f_of(2.0 * np.asarray(theta, dtype=np.float64)), dtype=np.float64).ravel()
     y = np.asarray(y, dtype=np.float64).ravel()
-    ok = np.isfinite(f) & np.isfinite(y)
-    f, y = f[ok], y[ok]
+    w = np.ones_like(y) if weights is None else np.asarray(weights, dtype=np.float64).ravel()
+    ok = np.isfinite(f) & np.isfinite(y) & np.isfinite(w)
+    f, y, w = f[ok], y[ok], w[ok]
     n = int(f.size)
-    ff = float(f @ f)
+    ff = float(w @ (f * f))
     if n == 0 or ff == 0.0:
         return float("nan"), float("nan"), n
-    amp = float(f @ y) / ff
+    amp = float(w @ (f * y)) / ff
     if n < 2:
         return amp, float("inf"), n
     r = y - amp * f
-    se = np.sqrt(float(r @ r) / (n - 1) / ff)
+    se = np.sqrt(float(w @ (r * r)) / (n - 1) / ff)
     half = float(stats.t.ppf(0.5 + 0.5 * confidence, n - 1) * se)
     return amp, half, n

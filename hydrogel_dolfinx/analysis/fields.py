@@ -7,6 +7,7 @@ With ``F = I + ∇u`` (∇ = ∇_X, dry reference), ``J = det F`` and the curren
     γ         = ((∇_x δu)_xx − (∇_x δu)_yy) / (2ε),   ∇_x δu = ∇_X δu F⁻¹
     δu_na     = δu − ε D x,   D = diag(1, −1)           (non-affine part of a shear increment)
     c_k       = ∫_k x J dX / ∫_k J dX                  (current area centroid of particle k)
+    δc_k      = ∫_k (δu J + (x − c_k) δJ) dX / ∫_k J dX,   δJ = tr(∇_X δu adj F)
 
 where ``δu`` is the response to the axial shear ``x → (1 + ε) x, y → (1 − ε) y``
 (:func:`shear_increment`), so that an affine response gives γ = 1 and δu_na = 0.
@@ -15,9 +16,9 @@ Element values are cell averages over the *current* cell, ``f_c = ∫_c f J dX /
 i.e. the L2 projection onto DG0 in the current configuration (DG0 has a diagonal mass matrix,
 so no solve is needed). For P1, F is constant per cell and this is the value at any point of
 the cell. For P2 the integrals use a degree-4 rule: exact for the area, the centroid, the
-centroid increments and γ (``J ∇_x δu = ∇_X δu adj F`` is a polynomial), approximate only for
-the logarithmic mixing part of Π. All functions reduce over MPI themselves; arrays returned
-per particle are the same on every rank.
+centroid increments (δJ is linear in δu) and γ (``J ∇_x δu = ∇_X δu adj F`` is a
+polynomial), approximate only for the logarithmic mixing part of Π. All functions reduce
+over MPI themselves; arrays returned per particle are the same on every rank.
 """
 
 from __future__ import annotations
@@ -33,7 +34,8 @@ from hydrogel_dolfinx.analysis.shear import PackingStrain, sheared_equilibrium
 from hydrogel_dolfinx.geometry import particle_cells
 from hydrogel_dolfinx.material import deformation_gradient, kirchhoff_stress
 
-__all__ = ["centroid_increments", "local_fields", "particle_centroids", "shear_increment"]
+__all__ = ["CENTROID_INCREMENTS", "centroid_increments", "local_fields", "particle_centroids",
+           "shear_increment"]
 
 D_SHEAR = np.array([1.0, -1.0])  # diagonal of D: the axial shear direction
 
@@ -73,7 +75,13 @@ class _Forms:
         self.pressure = fem.form(-0.5 * ufl.tr(tau) * q * dx)
         self.shear = fem.form(0.5 * (g[0, 0] - g[1, 1]) * q * dx)
         self.moment = fem.form(J * ufl.inner(x, q2) * dx)
+        dJ = ufl.tr(g)  # the first variation of J along δu
         self.increment = fem.form(J * ufl.inner(self.w, q2) * dx)
+        self.increment_area = fem.form(dJ * q * dx)
+        self.increment_moment = fem.form(dJ * ufl.inner(x, q2) * dx)
+        self.dry_area = fem.form(q * dx)
+        self.dry_moment = fem.form(ufl.inner(x, q2) * dx)
+        self.dry_increment = fem.form(ufl.inner(self.w, q2) * dx)
         self.n_owned = self.Q.dofmap.index_map.size_local
         self.particle = self._particle_function(model)
         self.particle_of_cell = self.particle.x.array[: self.n_owned].astype(np.int64)
@@ -105,28 +113,57 @@ def _forms(model) -> _Forms:
     return _CACHE[model]
 
 
-def _per_particle_means(model, forms: _Forms, form) -> np.ndarray:
-    """Σ_c∈k ∫_c v J dX / Σ_c∈k ∫_c J dX for a vector integrand form, every rank."""
+def _per_particle_sums(model, forms: _Forms, form, bs: int) -> np.ndarray:
+    """Σ_c∈k ∫_c (integrand) per particle, shape (N, bs), every rank."""
     n = model.packing.n_particles
     k = forms.particle_of_cell
-    num = np.column_stack([np.bincount(k, w, minlength=n) for w in forms.integrals(form, 2).T])
-    den = np.bincount(k, forms.integrals(forms.area)[:, 0], minlength=n)
-    num = model.comm.allreduce(num, MPI.SUM)
-    den = model.comm.allreduce(den, MPI.SUM)
-    return num / den[:, None]
+    out = np.column_stack([np.bincount(k, w, minlength=n)
+                           for w in forms.integrals(form, bs).T])
+    return model.comm.allreduce(out, MPI.SUM)
 
 
-def particle_centroids(model) -> np.ndarray:
-    """(N, 2) current centroids c_k = ∫_k x J dX / ∫_k J dX (unwrapped positions)."""
+def _per_particle_means(model, forms: _Forms, form, area=None) -> np.ndarray:
+    """Σ_c∈k ∫_c v dX / Σ_c∈k ∫_c (J dX, or ``area``) for a vector integrand form."""
+    den = _per_particle_sums(model, forms, forms.area if area is None else area, 1)
+    return _per_particle_sums(model, forms, form, 2) / den
+
+
+def particle_centroids(model, dry: bool = False) -> np.ndarray:
+    """(N, 2) current centroids c_k = ∫_k x J dX / ∫_k J dX (unwrapped positions); with
+    ``dry``, the dry-mass centroids ∫_k x dX / A_dry (the points whose increments
+    ``centroid_increments(..., "dry")`` gives)."""
     forms = _forms(model)
+    if dry:
+        return _per_particle_means(model, forms, forms.dry_moment, forms.dry_area)
     return _per_particle_means(model, forms, forms.moment)
 
 
-def centroid_increments(model, du: np.ndarray) -> np.ndarray:
-    """(N, 2) J-weighted particle means of δu, ∫_k δu J dX / ∫_k J dX (J of the current u)."""
+CENTROID_INCREMENTS = ("exact", "j-weighted", "dry")
+
+
+def centroid_increments(model, du: np.ndarray, definition: str = "exact") -> np.ndarray:
+    """(N, 2) centroid increments for the node increment ``du`` (layout of ``u.x.array``).
+
+    ``exact``: the first variation of c_k = ∫ x J / ∫ J (module docstring), so that its
+    strain is the derivative of the centroids the package measures. For comparison only:
+    ``j-weighted`` ∫ δu J / ∫ J, which drops the ∫ (x − c_k) δJ term (exact for a rigid or
+    an isochoric-affine δu), and ``dry`` ∫ δu dX / A_dry, the increment of the dry-mass
+    centroid ∫ x dX / A_dry, a different point of the particle.
+    """
+    if definition not in CENTROID_INCREMENTS:
+        raise ValueError(f"definition must be one of {CENTROID_INCREMENTS}, got {definition!r}")
     forms = _forms(model)
     forms.w.x.array[:] = du
-    return _per_particle_means(model, forms, forms.increment)
+    if definition == "dry":
+        return _per_particle_means(model, forms, forms.dry_increment, forms.dry_area)
+    shift = _per_particle_means(model, forms, forms.increment)
+    if definition == "j-weighted":
+        return shift
+    c = particle_centroids(model)
+    area = _per_particle_sums(model, forms, forms.area, 1)
+    d_area = _per_particle_sums(model, forms, forms.increment_area, 1)
+    d_moment = _per_particle_sums(model, forms, forms.increment_moment, 2)
+    return shift + (d_moment - c * d_area) / area
 
 
 def _dg0(forms: _Forms, name: str, owned_values) -> fem.Function:

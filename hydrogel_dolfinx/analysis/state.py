@@ -58,8 +58,8 @@ from hydrogel_dolfinx.analysis.fields import (
 )
 from hydrogel_dolfinx.periodic import minimum_image
 
-__all__ = ["StateAnalysis", "analyse_state", "facet_vertices", "pressure_by_facet_count",
-           "summary", "vertex_stretch"]
+__all__ = ["StateAnalysis", "analyse_state", "facet_vertices", "junction_node_stretch",
+           "junction_nodes", "pressure_by_facet_count", "summary", "vertex_stretch"]
 
 
 @dataclass(eq=False)
@@ -106,6 +106,7 @@ class StateAnalysis:
     node_particle: NDArray[np.int64]
     node_nonaffine: NDArray[np.float64]  # (δu − ε D x) / ε
     fields: dict = field(repr=False, default_factory=dict)  # DG0 / vector fields, rank-local
+    increment: NDArray[np.float64] | None = field(repr=False, default=None)  # δu, rank-local
 
     @property
     def n_particles(self) -> int:
@@ -241,11 +242,49 @@ def vertex_stretch(facets: list[Facet], du, box, dbox, rc: float) -> NDArray[np.
     return out
 
 
-def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
+def junction_nodes(facets: list[Facet], x, du, owner, box, dbox, rc: float):
+    r"""One surface node per network vertex, ``(Y, δY)`` of shape (facets, 2 ends, 2): at
+    each end the node nearest the vertex of :func:`facet_vertices` among the nodes of the
+    particles that meet there (the facet's two and, at a junction, the third), at its image
+    next to the vertex, with its increment (``s · dbox`` for an image shifted by ``s``).
+    Every facet ending at a vertex then uses the same node there, as a network whose vertices
+    are surface nodes at the triple junctions would."""
+    x = np.asarray(x, dtype=np.float64)
+    du = np.asarray(du, dtype=np.float64)
+    owner = np.asarray(owner)
+    V, _ = facet_vertices(facets, du, box, dbox, rc)
+    Y, dY = np.empty((len(facets), 2, 2)), np.empty((len(facets), 2, 2))
+    for f, fac in enumerate(facets):
+        for e in (0, 1):
+            near = set(fac.particles) | (set(fac.others[e]) if fac.junction[e] else set())
+            cand = np.flatnonzero(np.isin(owner, list(near)))
+            rel = minimum_image(x[cand] - V[f, e], box)
+            i = int(np.argmin(np.einsum("ij,ij->i", rel, rel)))
+            Y[f, e] = V[f, e] + rel[i]
+            dY[f, e] = du[cand[i]] + np.rint((Y[f, e] - x[cand[i]]) / box) * dbox
+    return Y, dY
+
+
+def junction_node_stretch(facets: list[Facet], x, du, owner, box, dbox, rc: float
+                          ) -> NDArray[np.float64]:
+    r"""Facet stretch between the single nodes of :func:`junction_nodes`,
+    ``t_Y·(δY_b − δY_a) / |Y_b − Y_a|``."""
+    Y, dY = junction_nodes(facets, x, du, owner, box, dbox, rc)
+    chord, dchord = Y[:, 1] - Y[:, 0], dY[:, 1] - dY[:, 0]
+    length2 = np.einsum("fi,fi->f", chord, chord)
+    out = np.full(len(facets), np.nan)
+    np.divide(np.einsum("fi,fi->f", chord, dchord), length2, out=out, where=length2 > 0)
+    return out
+
+
+def analyse_state(model, eps: float = 1e-4, increment: np.ndarray | None = None
+                  ) -> StateAnalysis:
     """Analyse the current (equilibrium) state of ``model``; collective over ``model.comm``.
 
     The state (``u`` and the cell) is unchanged afterwards. Raises RuntimeError if the sheared
-    state does not converge.
+    state does not converge. ``increment``: the response δu to the shear step ε (layout of
+    ``u.x.array``) found otherwise, e.g. by another solver, instead of Newton's
+    (``shear_iterations`` is then 0).
     """
     comm = model.comm
     surface = model.contact.surface
@@ -274,7 +313,11 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
     area_c, pressure_c = area_q[qdof], pint_q[qdof] / area_q[qdof]
     p_mid, p_end, a_mid, a_end = _facet_pressures(model, x, facets, cell_dofs, area_c, pressure_c)
 
-    du_full, result = shear_increment(model, eps)
+    if increment is None:
+        du_full, result = shear_increment(model, eps)
+        iterations = int(result.iterations)
+    else:
+        du_full, iterations = np.asarray(increment, dtype=np.float64), 0
     du = surface.gather(du_full.reshape(-1, 2)[surface.blocks])
     dc = centroid_increments(model, du_full)
     kin = facet_kinematics(facets, x, du, c, dc, box, dbox)
@@ -291,7 +334,7 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
         box=box,
         dbox=dbox,
         measurement=measurement,
-        shear_iterations=int(result.iterations),
+        shear_iterations=iterations,
         x=x,
         du=du,
         owner=np.asarray(surface.owner, dtype=np.int64),
@@ -313,6 +356,7 @@ def analyse_state(model, eps: float = 1e-4) -> StateAnalysis:
         images=img,
         delaunay=strain,
         fields=fields,
+        increment=du_full,
         **display,
     )
 
@@ -355,6 +399,7 @@ def summary(a: StateAnalysis) -> dict[str, float]:
     * ``slip_A`` ± ``slip_A_ci`` and ``strain_B`` ± ``strain_B_ci``: least-squares amplitudes of
       ω/ε = A sin 2θ and ε_L/ε = B cos 2θ with 95 % intervals, over the ``n_fit`` facets whose
       two ends are junctions; ``strain_B_vertex`` ± ``_ci`` the same for ε_L^v;
+      ``slip_A_centroid`` the slip amplitude of the particle centroids (``omega_centroid``);
     * ``delaunay_*``: plain mean/std/min/max of the centroid strain over ε and its
       area-weighted mean (= 1 by construction, the cell strain) and std;
     * ``shear_strain_mean`` / ``_std``: area-weighted mean and std of the cell shear strain γ;
@@ -369,6 +414,7 @@ def summary(a: StateAnalysis) -> dict[str, float]:
     nan = float("nan")
     fit = a.both_junctions
     A, A_ci, n_fit = fit_amplitude(a.theta[fit], a.slip[fit], "sin")
+    Ac, _, _ = fit_amplitude(a.theta[fit], a.kinematics["omega_centroid"][fit] / a.eps, "sin")
     B, B_ci, _ = fit_amplitude(a.theta[fit], a.stretch[fit], "cos")
     Bv, Bv_ci, _ = fit_amplitude(a.theta[fit], a.stretch_vertex[fit], "cos")
     d = a.delaunay
@@ -399,6 +445,7 @@ def summary(a: StateAnalysis) -> dict[str, float]:
         "n_fit": int(n_fit),
         "slip_A": A,
         "slip_A_ci": A_ci,
+        "slip_A_centroid": Ac,
         "strain_B": B,
         "strain_B_ci": B_ci,
         "strain_B_vertex": Bv,
