@@ -163,7 +163,7 @@ def _facet_lines(data: dict) -> list[str]:
     per: dict = {}
     for key, f in data.get("facets", {}).items():
         r = data["runs"].get(key.split("/")[0])
-        if r is not None and f.get("tangent"):
+        if r is not None and f.get("tangent") and "failed" not in f:
             per.setdefault((r["variant"], r["n_omega"]), []).append(f)
     if not per:
         return []

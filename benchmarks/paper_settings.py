@@ -12,7 +12,7 @@ every state (ΔΠ ≤ 1 per step):
 * at h = 0.1, R = 0.6 (= 6h): V0 = {0.1, 10, 100} × NkT h² (``v0x*``; × 1 is ``r6h_h0.1``);
   V0 × 100 = 1 NkT in dry-radius units is the literal reading of the paper's "V0 = NkT".
 
-Confirmed on 36 particles (n = 6, ``--confirm``): R = 6h at h = 0.1 and V0 = 0.1 NkT h²,
+Confirmed on 36 particles (n = 6, ``--confirm``) where μ ≈ 0.8 appears: V0 = 0.1 NkT h²,
 NΩ = 1/133, seed 1.
 
 Per variant and NΩ: μ(Π) in 1-NkT bins over the tangent states (mean ± s.e. over the states
@@ -22,7 +22,7 @@ step and wall time; slip A, facet strain B and Delaunay spread on the snapshots 
 R = 0.6, V0 = NkT h²) are the node-pair rows of ``contact_models``.
 
     python benchmarks/paper_settings.py [--seeds 1-3] [--workers 2] [--only NAME,...]
-    python benchmarks/paper_settings.py --confirm
+    python benchmarks/paper_settings.py --confirm [--collect-only]
     python benchmarks/paper_settings.py --report-only
 
 Every run is a ``hydrogel-dolfinx compress`` process in ``output/paper_settings/runs``
@@ -73,7 +73,7 @@ COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin
            "snes_iterations", "wall_s")
 
 
-CONFIRM = (("v0x0.1", "1/133", 1), ("r6h_h0.1", "1/133", 1))  # on 36 particles
+CONFIRM = (("v0x0.1", "1/133", 1),)  # on 36 particles: where μ ≈ 0.8 appears
 
 
 def _run_name(variant: str, n_omega: str, seed: int, n_side: int = N_SIDE) -> str:
@@ -118,14 +118,19 @@ def run(args) -> None:
 
     def one(job):
         variant, n_omega, seed, n_side = job
-        path = launch(OUT / "runs", n_side, n_omega, seed, TARGET,
-                      name=_run_name(variant, n_omega, seed, n_side),
+        name = _run_name(variant, n_omega, seed, n_side)
+        if args.collect_only:
+            return OUT / "runs" / name
+        path = launch(OUT / "runs", n_side, n_omega, seed, TARGET, name=name,
                       extra=[*_options(variant), *EXTRA])
         print(f"{path.name}: done", flush=True)
         return path
 
     with ThreadPoolExecutor(args.workers) as pool:
         paths = list(pool.map(one, jobs))
+    if args.collect_only:  # what exists, as far as it got (an unfinished run says so)
+        jobs, paths = zip(*[(j, p) for j, p in zip(jobs, paths, strict=True)
+                            if (p / "run.json").exists()], strict=True)
     harness.check_runs(paths)
     for (variant, n_omega, seed, n_side), path in zip(jobs, paths, strict=True):
         data["runs"][path.name] = runsets.collect(path, COLUMNS, variant=variant,
@@ -176,7 +181,8 @@ def _facet_rows(data: dict) -> list[list]:
     per: dict = {}
     for key, f in data.get("facets", {}).items():
         r = data["runs"].get(key.split("/")[0])
-        if r is not None and f.get("tangent") and r.get("n_particles", N_SIDE**2) == N_SIDE**2:
+        usable = f.get("tangent") and "failed" not in f
+        if r is not None and usable and r.get("n_particles", N_SIDE**2) == N_SIDE**2:
             per.setdefault((r["variant"], r["n_omega"]), []).append(f)
     rows = []
     for (variant, n_omega), states in sorted(per.items(), key=lambda kv: (
@@ -197,7 +203,7 @@ def _figure(groups: dict, edges, path: Path) -> Path:
                 continue
             b = np.array(runsets.binned(runs, "mu_linear", edges))
             ax.errorbar(mid, b[:, 0], yerr=b[:, 1], marker="o", ms=3,
-                        label=VARIANTS[variant][1])
+                        color=f"C{list(VARIANTS).index(variant)}", label=VARIANTS[variant][1])
         ax.axhline(0.8, color="k", ls=":", lw=0.8, label="paper, ≈ 0.8")
         ax.set(xlabel="Π / NkT", ylabel="μ / NkT (tangent states, 1-NkT bins)",
                title=f"NΩ = {n_omega}, 16 particles, uniform mesh")
@@ -254,6 +260,8 @@ def options(p) -> None:
     p.add_argument("--only", default="", help="comma list of variants (default: all)")
     p.add_argument("--confirm", action="store_true",
                    help="the 36-particle runs of CONFIRM instead of the 16-particle ones")
+    p.add_argument("--collect-only", action="store_true",
+                   help="launch nothing: collect the runs as far as they got")
 
 
 if __name__ == "__main__":

@@ -45,7 +45,7 @@ class Benchmark:
 
 # in the order they run: savings quotes resolution's data, resolution_ensemble reuses the
 # runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots,
-# fixed_barrier the snapshots of contact_models
+# fixed_barrier the snapshots of contact_models, paper_solver the runs of paper_definitions
 BENCHMARKS = (
     Benchmark("solvers", "Solvers side by side", ("solvers.md",), ("solvers.png",)),
     Benchmark("resolution", "Resolution and contact parameters", ("resolution.md",),
@@ -75,6 +75,12 @@ BENCHMARKS = (
     Benchmark("fixed_barrier", "Barrier μ at fixed states: d̂ and h", ("fixed_barrier.md",)),
     Benchmark("contact_friction", "Friction of the discretised contact laws",
               ("contact_friction.md",), ("contact_friction.png",)),
+    Benchmark("paper_definitions", "The paper's slip, facet strain and centroid strain, "
+              "read every way", ("paper_definitions.md",), ("paper_definitions.png",)),
+    Benchmark("paper_solver", "The paper's solver: gradient descent stopped early",
+              ("paper_solver.md",), ("paper_solver.png",)),
+    Benchmark("paper_settings", "The paper's contact settings (R = 6h, V0)",
+              ("paper_settings.md",), ("paper_settings.png",)),
 )
 # archived reports of runs made outside the harness (tools over the user's run folders)
 OTHER_ARCHIVES = (

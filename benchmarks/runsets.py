@@ -30,7 +30,8 @@ def collect(path: Path, columns, **labels) -> dict:
 
 def facet_summary(path: Path, state: Path) -> dict:
     """Slip A, facet strain B (between network vertices) and the Delaunay spread of one
-    snapshot (one shear step ε = 1e-4), if it is a tangent state; else ``tangent: False``."""
+    snapshot (one shear step ε = 1e-4), if it is a tangent state; else ``tangent: False``.
+    A sheared state that does not converge gives no numbers (``failed``: the reason)."""
     import json
 
     from mpi4py import MPI
@@ -43,8 +44,12 @@ def facet_summary(path: Path, state: Path) -> dict:
     if not harness.is_tangent(row):
         return {"tangent": False}
     model = PackingModel.from_run(path, state=state, comm=MPI.COMM_SELF)
-    s = summary(analyse_state(model, 1e-4))
-    model.close()
+    try:
+        s = summary(analyse_state(model, 1e-4))
+    except RuntimeError as err:  # never a number from an unconverged state
+        return {"tangent": True, "failed": str(err)}
+    finally:
+        model.close()
     return {"tangent": True, **{k: s[k] for k in FACET_KEYS}}
 
 
