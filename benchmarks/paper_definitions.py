@@ -30,10 +30,11 @@ whose μ routes agree (tangent states), with 95 % intervals.
     python benchmarks/paper_definitions.py [RUN ...] [--phis 1.5,1.9,2.1]
     python benchmarks/paper_definitions.py --report-only
 
-The runs (``hydrogel-dolfinx compress --n 6 --resolution coarse --no-shear --snapshots
-1.5,1.9,2.1``; ``make``-free: :data:`RUNS` lists them) are made in
-``output/paper_definitions/runs`` when missing. Raw results: per state the scalars and, per
-fitted facet, θ, L and every ω and ε_L (``benchmarks/data/paper_definitions.json``).
+The runs (``hydrogel-dolfinx compress --n 6 --resolution coarse --no-shear``, the 1/20 ones
+on to Π ≈ 9 for ``paper_solver.py``; :func:`make_runs`) are made in
+``output/paper_definitions/runs`` when missing (resumable). Raw results: per state the
+scalars and, per fitted facet, θ, L and every ω and ε_L
+(``benchmarks/data/paper_definitions.json``).
 """
 
 from __future__ import annotations
