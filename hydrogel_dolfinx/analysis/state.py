@@ -234,10 +234,15 @@ def vertex_stretch(facets: list[Facet], du, box, dbox, rc: float) -> NDArray[np.
     ``t_v = (V_b − V_a) / |V_b − V_a|``, with the vertices of :func:`facet_vertices`.
     Unlike ``eps_L`` of :func:`~hydrogel_dolfinx.analysis.facets.facet_kinematics`, this sees
     the third particle at a junction advance into the facet or retreat."""
-    V, dV = facet_vertices(facets, du, box, dbox, rc)
-    chord, dchord = V[:, 1] - V[:, 0], dV[:, 1] - dV[:, 0]
+    return _chord_stretch(*facet_vertices(facets, du, box, dbox, rc))
+
+
+def _chord_stretch(P, dP) -> NDArray[np.float64]:
+    """t·(δP_b − δP_a) / |P_b − P_a| per facet for end points ``P`` (facets, 2, 2) and their
+    increments ``dP``; NaN for a chord of zero length."""
+    chord, dchord = P[:, 1] - P[:, 0], dP[:, 1] - dP[:, 0]
     length2 = np.einsum("fi,fi->f", chord, chord)
-    out = np.full(len(facets), np.nan)
+    out = np.full(chord.shape[0], np.nan)
     np.divide(np.einsum("fi,fi->f", chord, dchord), length2, out=out, where=length2 > 0)
     return out
 
@@ -269,12 +274,7 @@ def junction_node_stretch(facets: list[Facet], x, du, owner, box, dbox, rc: floa
                           ) -> NDArray[np.float64]:
     r"""Facet stretch between the single nodes of :func:`junction_nodes`,
     ``t_Y·(δY_b − δY_a) / |Y_b − Y_a|``."""
-    Y, dY = junction_nodes(facets, x, du, owner, box, dbox, rc)
-    chord, dchord = Y[:, 1] - Y[:, 0], dY[:, 1] - dY[:, 0]
-    length2 = np.einsum("fi,fi->f", chord, chord)
-    out = np.full(len(facets), np.nan)
-    np.divide(np.einsum("fi,fi->f", chord, dchord), length2, out=out, where=length2 > 0)
-    return out
+    return _chord_stretch(*junction_nodes(facets, x, du, owner, box, dbox, rc))
 
 
 def analyse_state(model, eps: float = 1e-4, increment: np.ndarray | None = None
