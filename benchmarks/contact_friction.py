@@ -10,7 +10,9 @@ kernels (``contact.node_pair`` with ``neighbors``, ``contact.barrier.PeriodicBar
 stiffness rule of ``contact.barrier_item``):
 
 * node pairs, R = 0.6, V0 = NkT h², for h = 0.1, 0.07, 0.05, 0.035;
-* the barrier, d̂ = 0.1, 0.03, 0.01, for the same h.
+* the barrier (plain pair sum, ``--contact barrier``), d̂ = 0.1, 0.03, 0.01, for the same h;
+* the smooth barrier (partition of unity over the edges, ``--contact smooth-barrier``), the
+  same d̂ and h.
 
 Two registries: B's node spacing equal to A's (commensurate: every node of B meets a node of A
 at once, the worst case) and 6.18 % longer (incommensurate: the nodes meet one after another;
@@ -71,11 +73,13 @@ class Pair:
         self.box = np.array([LENGTH + 40.0, 40.0])
         self.law = law
         self.kernel = None
-        if law["kind"] == "barrier":
+        if law["kind"] in ("barrier", "smooth-barrier"):
             from hydrogel_dolfinx.contact.barrier import BarrierLaw, PeriodicBarrier
+            from hydrogel_dolfinx.contact.smooth_barrier import SmoothPeriodicBarrier
 
             rings = [np.arange(len(a)), len(a) + np.arange(len(b))]
-            self.kernel = PeriodicBarrier(self.x0 / stretch, rings, self.owner,
+            kind = PeriodicBarrier if law["kind"] == "barrier" else SmoothPeriodicBarrier
+            self.kernel = kind(self.x0 / stretch, rings, self.owner,
                                           BarrierLaw(law["dhat"], law["stiffness"]),
                                           skin=law["dhat"])
 
@@ -108,7 +112,7 @@ class Pair:
 def _case(law, h, pressure, stretch, ratio):
     s = stretch * h
     pair = Pair(s, ratio * s, law, stretch)
-    if law["kind"] == "barrier":
+    if law["kind"] != "node_pair":
         gap = pair.gap_at(pressure, 1e-6 * law["dhat"], law["dhat"])
     else:
         gap = pair.gap_at(pressure, 0.2 * law["law"].R, law["law"].rc)
@@ -124,9 +128,10 @@ def _laws(h, j0):
     from hydrogel_dolfinx.contact.node_pair import ContactLaw
 
     out = {"node pairs": {"kind": "node_pair", "law": ContactLaw(V0=h * h, R=0.6)}}
-    for dhat in DHATS:
-        out[f"barrier {dhat:g}"] = {"kind": "barrier", "dhat": dhat, "stiffness": stiffness(
-            dhat, PackingConfig().barrier_pressure, j0)}
+    for kind in ("barrier", "smooth-barrier"):
+        for dhat in DHATS:
+            out[f"{kind} {dhat:g}"] = {"kind": kind, "dhat": dhat, "stiffness": stiffness(
+                dhat, PackingConfig().barrier_pressure, j0)}
     return out
 
 
@@ -144,7 +149,7 @@ def run(args) -> None:
                     case = _case(law, h, pressure, stretch, ratio)
                     case.update(law=name, h=h, pressure=pressure, registry=registry,
                                 dhat=law.get("dhat"))
-                    print(f"{name:14s} h={h:<6g} p={pressure:<4g} {registry:15s} gap="
+                    print(f"{name:20s} h={h:<6g} p={pressure:<4g} {registry:15s} gap="
                           f"{case['gap']:.4f} friction={case['friction']:.3f}", flush=True)
                     data["cases"].append(case)
     harness.write_data(NAME, data)

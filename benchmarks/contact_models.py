@@ -5,7 +5,9 @@ free swelling to Π = 10 NkT with μ at every state:
 
 * node pairs (the paper's law, R = 0.6) on the default mesh (h = 0.07);
 * the barrier on the default mesh for d̂ = 0.1, 0.03, 0.01 (and 0.003 where it runs);
-* the barrier at the smallest d̂ on the finer meshes h = 0.05 and 0.035.
+* the barrier at the smallest d̂ on the finer meshes h = 0.05 and 0.035;
+* the smooth barrier (partition of unity over the edges: no discretisation friction) for
+  d̂ = 0.1, 0.03, 0.01 on the default mesh, and d̂ = 0.03 on h = 0.05.
 
 Per variant and NΩ: μ(Π) binned in 1-NkT bins over the tangent states (mean ± s.e. over the
 states of all seeds), Π(φ) against the monolith, the skin fraction 1 − A_gel/A_cell, the
@@ -14,6 +16,7 @@ step and wall time per run. A line through the barrier's bins in d̂ gives a val
 (weighted least squares over the d̂ that reached the bin): an assumed trend, not a limit.
 
     python benchmarks/contact_models.py [--seeds 1-6] [--workers 2] [--only NAME,...]
+                                        [--collect-only]
     python benchmarks/contact_models.py --report-only
 
 Every run is a ``hydrogel-dolfinx compress`` process in ``output/contact_models/runs``
@@ -46,6 +49,14 @@ VARIANTS = {
                             "--resolution", "fine"], "barrier, d̂ = 0.01, h = 0.05"),
     "barrier_0.01_h0.035": (["--contact", "barrier", "--barrier-width", "0.01",
                              "--resolution", "accurate"], "barrier, d̂ = 0.01, h = 0.035"),
+    "smooth_0.1": (["--contact", "smooth-barrier", "--barrier-width", "0.1"],
+                   "smooth barrier, d̂ = 0.1"),
+    "smooth_0.03": (["--contact", "smooth-barrier", "--barrier-width", "0.03"],
+                    "smooth barrier, d̂ = 0.03"),
+    "smooth_0.01": (["--contact", "smooth-barrier", "--barrier-width", "0.01"],
+                    "smooth barrier, d̂ = 0.01"),
+    "smooth_0.03_h0.05": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
+                           "--resolution", "fine"], "smooth barrier, d̂ = 0.03, h = 0.05"),
 }
 COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin_fraction",
            "energy_elastic", "energy_contact", "pressure_contact", "snes_iterations",
@@ -54,7 +65,7 @@ COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin
 
 
 def _dhat(name: str) -> float | None:
-    return float(name.split("_")[1]) if name.startswith("barrier") else None
+    return None if name == "node_pair" else float(name.split("_")[1])
 
 
 def _run_name(variant: str, n_omega: str, seed: int) -> str:
@@ -73,12 +84,19 @@ def run(args) -> None:
 
     def one(job):
         variant, n_omega, seed = job
+        if args.collect_only:
+            return OUT / "runs" / _run_name(variant, n_omega, seed)
         return launch(OUT / "runs", N_SIDE, n_omega, seed, TARGET,
                       name=_run_name(variant, n_omega, seed),
                       extra=[*VARIANTS[variant][0], "--snapshots", "1.5,1.9,2.1"])
 
     with ThreadPoolExecutor(args.workers) as pool:
         paths = list(pool.map(one, jobs))
+    if args.collect_only:  # the runs that ended by themselves (unfinished ones resume later)
+        from hydrogel_dolfinx.protocols.ensemble import _finished, _status
+
+        jobs, paths = zip(*[(j, p) for j, p in zip(jobs, paths, strict=True)
+                            if _finished(_status(p))], strict=True)
     harness.check_runs(paths)
     data = harness.read_data(NAME, required=False) or {"runs": {}}
     for (variant, n_omega, seed), path in zip(jobs, paths, strict=True):
@@ -109,14 +127,20 @@ def _summary_rows(groups: dict) -> list[list]:
                      f"{100 * np.mean(dev):+.2f} % (max {100 * np.min(dev):+.2f} %)" if dev
                      else "—",
                      f"{np.nanmax(share):.2e}" if share else "—",
-                     f"{np.sum(its) / max(steps, 1):.1f}", f"{np.nanmean(walls):.0f}"])
+                     f"{np.sum(its) / max(steps, 1):.1f}" if steps else "—",
+                     f"{np.mean(walls):.0f}" if walls else "—"])
     return rows
 
 
-def _extrapolate(groups: dict, n_omega: str, edges) -> list[list]:
-    """Per Π bin: the barrier's μ at each d̂ on the default mesh and the weighted linear fit
-    μ(d̂) = μ₀ + c d̂, μ₀ ± its standard error."""
-    variants = [v for v in VARIANTS if v.startswith("barrier") and "_h" not in v]
+def _family(prefix: str) -> list[str]:
+    """The default-mesh variants of one barrier law ("barrier" or "smooth"), by d̂."""
+    return [v for v in VARIANTS if v.startswith(prefix + "_") and "_h" not in v]
+
+
+def _extrapolate(groups: dict, n_omega: str, edges, prefix: str) -> list[list]:
+    """Per Π bin: one barrier law's μ at each d̂ on the default mesh and the weighted linear
+    fit μ(d̂) = μ₀ + c d̂, μ₀ ± its standard error."""
+    variants = _family(prefix)
     series = {v: runsets.binned(groups.get((v, n_omega), []), "mu_linear", edges)
               for v in variants}
     rows = []
@@ -125,7 +149,11 @@ def _extrapolate(groups: dict, n_omega: str, edges) -> list[list]:
         cells = [f"{m:.4f} ± {s:.4f}" if n > 1 else "—"
                  for m, s, n in (series[v][b] for v in variants)]
         mu0 = "—"
-        if len(pts) >= 2:
+        if prefix == "smooth":  # converged in d̂ or not: the two smallest d̂ against each other
+            (m1, s1, n1), (m2, s2, n2) = series[variants[-1]][b], series[variants[-2]][b]
+            if n1 > 1 and n2 > 1:
+                mu0 = f"{100 * (m1 / m2 - 1):+.1f} ± {100 * np.hypot(s1, s2) / m2:.1f} %"
+        elif len(pts) >= 2:
             d, m, s, _ = (np.array(x, float) for x in zip(*pts, strict=True))
             w = 1.0 / np.maximum(s, 1e-6) ** 2
             A = np.column_stack([np.ones_like(d), d]) * np.sqrt(w)[:, None]
@@ -198,15 +226,26 @@ def report(args) -> list[Path]:
                             "φ at Π = 10", "Π/Π_mono − 1 (Π ≥ 0.5): mean (most negative)",
                             "largest contact-layer Π / network Π", "Newton its / step",
                             "wall per run (s)"], _summary_rows(groups)) + [""]
+    notes = {"barrier": "The last column is the weighted line μ₀ + c d̂ through the d̂ that "
+                        "reached the bin, at d̂ = 0: an assumed trend, not a measured limit "
+                        "(with two d̂ it is the line through them; `contact_friction.md` shows "
+                        "that the plain barrier's discretisation friction does not vanish as "
+                        "d̂ → 0).",
+             "smooth": "The last column compares the two smallest d̂ (relative difference, "
+                       "± from the two standard errors): where it is small, μ is converged in "
+                       "d̂ at this mesh. The smooth barrier has no discretisation friction on "
+                       "flat surfaces (`contact_friction.md`)."}
     for n_omega in N_OMEGAS:
-        names = [VARIANTS[v][1] for v in VARIANTS if v.startswith("barrier") and "_h" not in v]
-        lines += [f"### μ(Π) as d̂ → 0, NΩ = {n_omega} (default mesh)", "",
-                  "The last column is the weighted line μ₀ + c d̂ through the d̂ that reached "
-                  "the bin, at d̂ = 0: an assumed trend, not a measured limit (with two d̂ it "
-                  "is the line through them; `contact_friction.md` shows that the barrier's "
-                  "discretisation friction does not vanish as d̂ → 0).", ""]
-        lines += harness.table(["Π bin", *names, "linear in d̂, at d̂ = 0"],
-                               _extrapolate(groups, n_omega, edges)) + [""]
+        for prefix, note in notes.items():
+            names = [VARIANTS[v][1] for v in _family(prefix)]
+            if not any((v, n_omega) in groups for v in _family(prefix)):
+                continue
+            lines += [f"### μ(Π) as d̂ → 0, {names[0].split(',')[0]}, NΩ = {n_omega} "
+                      "(default mesh)", "", note, ""]
+            last = ("linear in d̂, at d̂ = 0" if prefix == "barrier" else
+                    f"{names[-1].split('= ')[-1]} against {names[-2].split('= ')[-1]}")
+            lines += harness.table(["Π bin", *names, last],
+                                   _extrapolate(groups, n_omega, edges, prefix)) + [""]
         lines += [f"### μ(Π), every variant, NΩ = {n_omega}", ""]
         rows = [[f"{lo:g}–{hi:g}"] for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
         header = ["Π bin"]
@@ -229,6 +268,8 @@ def options(p) -> None:
     p.add_argument("--seeds", default="1-6")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--only", default="", help="comma list of variants (default: all)")
+    p.add_argument("--collect-only", action="store_true",
+                   help="launch nothing: collect the runs that have ended")
 
 
 if __name__ == "__main__":

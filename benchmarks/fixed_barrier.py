@@ -19,6 +19,10 @@ h → 0. A variant whose d̂ exceeds the source's starts from the state expanded
 ``EXPAND`` in ln L (its barrier would start far inside its width); d̂ = 0.1 and 0.003 from a
 d̂ = 0.03 state did not converge within 400 iterations and are not run.
 
+The same crossing with the smooth barrier (``--contact smooth-barrier``: a partition of
+unity over the edges, no double count, frictionless on flat surfaces) from the same sources
+tells whether a law without the ripple converges in h.
+
     python benchmarks/fixed_barrier.py [--states 1.9,2.1] [--report-only]
 
 Raw results: ``benchmarks/data/fixed_barrier.json`` (variants done are kept: the run
@@ -37,15 +41,18 @@ import numpy as np
 NAME = "fixed_barrier"
 SOURCES = harness.OUTPUT / "contact_models" / "runs"
 SOURCE_DHAT = 0.03
-VARIANTS = {  # name: (d̂, h)
-    "d0.03_h0.07": (0.03, 0.07),
-    "d0.01_h0.07": (0.01, 0.07),
-    "d0.03_h0.05": (0.03, 0.05),
-    "d0.01_h0.05": (0.01, 0.05),
-    "d0.03_h0.035": (0.03, 0.035),
-    "d0.01_h0.035": (0.01, 0.035),
-    "d0.07_h0.035": (0.07, 0.035),
+VARIANTS = {  # name: (d̂, h, contact)
+    "d0.03_h0.07": (0.03, 0.07, "barrier"),
+    "d0.01_h0.07": (0.01, 0.07, "barrier"),
+    "d0.03_h0.05": (0.03, 0.05, "barrier"),
+    "d0.01_h0.05": (0.01, 0.05, "barrier"),
+    "d0.03_h0.035": (0.03, 0.035, "barrier"),
+    "d0.01_h0.035": (0.01, 0.035, "barrier"),
+    "d0.07_h0.035": (0.07, 0.035, "barrier"),
 }
+# the smooth barrier on the same (d̂, h) crossing, without the d̂/h = 2 case
+VARIANTS.update({f"smooth_{name}": (dhat, h, "smooth-barrier")
+                 for name, (dhat, h, _) in list(VARIANTS.items()) if dhat != 0.07})
 EXPAND = 0.01
 BUDGET = 400  # Newton iterations per solve: the carry is a large perturbation at small d̂
 FACETS = ("slip_A", "strain_B_vertex", "delaunay_std", "n_fit")
@@ -69,11 +76,11 @@ def _sources(phis) -> list[tuple[Path, Path]]:
     return out
 
 
-def _variant(source, dhat: float, h: float) -> dict:
+def _variant(source, dhat: float, h: float, contact: str) -> dict:
     from hydrogel_dolfinx.analysis.state import analyse_state, summary
 
     cfg = dataclasses.replace(source.config, barrier_width=dhat, surface_spacing=h,
-                              contact_range=None, resolution="default")
+                              contact_range=None, resolution="default", contact=contact)
     keep: list = []
     stretch = EXPAND if dhat > source.config.barrier_width else 0.0
     out = harness.measure_carried(source, cfg, BUDGET, stretch=stretch, keep=keep)
@@ -127,9 +134,9 @@ def report(args) -> list[Path]:
              f"{harness.machine_line(data['machine'])}. Means ± s.e. over the tangent states "
              f"(count in brackets); the relative μ difference is against the same state's "
              f"d̂ = {SOURCE_DHAT:g}, h = 0.07 variant.", ""]
-    ref = f"d{SOURCE_DHAT:g}_h0.07"
     rows = []
-    for name, (dhat, h) in VARIANTS.items():
+    for name, (dhat, h, contact) in VARIANTS.items():
+        ref = ("smooth_" if contact == "smooth-barrier" else "") + f"d{SOURCE_DHAT:g}_h0.07"
         res = [s["variants"].get(name, {}) for s in states.values()]
         converged = [r for r in res if r.get("converged")]
         ok = [r for r in converged if _tangent(r)]
@@ -140,7 +147,7 @@ def report(args) -> list[Path]:
             return harness.mean_se([100 * (harness.num(a[key]) / harness.num(b[key]) - 1)
                          for a, b in pairs])
 
-        rows.append([f"{dhat:g}", f"{h:g}", f"{dhat / h:.2f}",
+        rows.append([contact, f"{dhat:g}", f"{h:g}", f"{dhat / h:.2f}",
                      f"{len(converged)} of {len(res)} ({len(ok)})",
                      harness.mean_se([harness.num(r["mu_linear"]) for r in ok]), rel("mu_linear"),
                      harness.mean_se([harness.num(r["slip_A"]) for r in ok]),
@@ -148,8 +155,8 @@ def report(args) -> list[Path]:
                      harness.mean_se([harness.num(r["delaunay_std"]) for r in ok]),
                      harness.mean_se([harness.num(r["skin_fraction"]) for r in ok]),
                      harness.mean_se([harness.num(r["relax_s"]) for r in ok])])
-    lines += harness.table(["d̂", "h", "d̂/h", "converged (tangent)", "μ (linear)",
-                            "μ vs d̂ = 0.03 (%)",
+    lines += harness.table(["contact", "d̂", "h", "d̂/h", "converged (tangent)", "μ (linear)",
+                            "μ vs the same law at d̂ = 0.03, h = 0.07 (%)",
                             "slip A", "facet strain B", "Delaunay s.d.", "skin fraction",
                             "re-equilibrium (s)"], rows) + [""]
     return [harness.write_report(harness.output_dir(NAME) / "fixed_barrier.md", lines,

@@ -33,7 +33,8 @@ from hydrogel_dolfinx.parameters import ParameterError, check_positive, from_dic
 __all__ = ["CONTACT_MODELS", "RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig",
            "default_resolution"]
 
-CONTACT_MODELS = ("node-pair", "barrier")
+CONTACT_MODELS = ("node-pair", "barrier", "smooth-barrier")
+BARRIER_MODELS = ("barrier", "smooth-barrier")  # the point–edge barriers (contact.barrier*)
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
@@ -106,7 +107,9 @@ class PackingConfig:
                             "node-pair contact: a surface element folds)")
     contact: str = parameter(
         "node-pair", "contact model: node-pair (the paper's power law between surface nodes of "
-        "different particles) or barrier (sharp point–edge barrier, self-contact included)",
+        "different particles), barrier (sharp point–edge barrier, self-contact included, "
+        "summed over every nearby edge) or smooth-barrier (the same barrier with the edges of "
+        "a surface weighted by a partition of unity: no node counted twice, frictionless)",
         kind="str", choices=CONTACT_MODELS)
     barrier_width: float = parameter(0.03, "barrier contact: activation distance d̂",
                                      "dry length")
@@ -159,6 +162,11 @@ class PackingConfig:
         return free_swelling_ratio(self.core_n_omega, self.chi)
 
     @property
+    def barrier_contact(self) -> bool:
+        """True for the point–edge barriers (plain pair sum or partition of unity)."""
+        return self.contact in BARRIER_MODELS
+
+    @property
     def barrier_law(self):
         """The barrier contact's (d̂, κ): κ from ``barrier_pressure``
         (:func:`~hydrogel_dolfinx.contact.barrier_item.stiffness`)."""
@@ -207,7 +215,7 @@ class PackingConfig:
         if self.contact not in CONTACT_MODELS:
             raise ParameterError("contact", f"contact must be one of {list(CONTACT_MODELS)}, "
                                  f"got {self.contact!r}")
-        if self.contact == "barrier":
+        if self.barrier_contact:
             self._validate_barrier()
             return
         stretch = np.sqrt(self.j0)

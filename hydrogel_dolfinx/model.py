@@ -55,7 +55,7 @@ class PackingModel:
             )
         # swollen disks must not overlap (a gap below the node-pair cut-off is allowed; the
         # barrier must start inactive, so no surface crosses another as it swells)
-        if config.contact == "barrier":
+        if config.barrier_contact:
             try:
                 check_separated(packing.centers, packing.swollen_radii, packing.box,
                                 min_gap=config.barrier_width)
@@ -101,10 +101,11 @@ class PackingModel:
 
     def _contact_item(self):
         n = self.packing.n_particles
-        if self.config.contact == "barrier":
+        if self.config.barrier_contact:
             from hydrogel_dolfinx.contact.barrier_item import BarrierItem
 
-            return BarrierItem(self.V, self.mesh_data, n, self.config.barrier_law, self.box)
+            return BarrierItem(self.V, self.mesh_data, n, self.config.barrier_law, self.box,
+                               smooth=self.config.contact == "smooth-barrier")
         return ContactItem(self.V, self.mesh_data, n, self.config.contact_law, self.box)
 
     def _materials(self):
@@ -158,7 +159,7 @@ class PackingModel:
     def contact_length(self) -> float:
         """The length scale of the contact model (R, or d̂ for the barrier): the scale of a
         safe trial move."""
-        if self.config.contact == "barrier":
+        if self.config.barrier_contact:
             return self.config.barrier_width
         return self.law.R
 
@@ -166,14 +167,14 @@ class PackingModel:
         """Radii of the swollen particles plus half the contact range (rc, or d̂): such disks
         touch where the contact starts to act (the rigid-disk stage of
         :mod:`hydrogel_dolfinx.jamming`)."""
-        reach = self.config.barrier_width if self.config.contact == "barrier" else self.law.rc
+        reach = self.config.barrier_width if self.config.barrier_contact else self.law.rc
         return self.packing.stretch * self.packing.radii + 0.5 * reach
 
     def jamming_overlap(self, requested: float) -> float:
         """The mean overlap (fraction of σ) of the jammed disks where the FE stage starts: as
         requested for node pairs; for the barrier at most a fifth of d̂ (in length), so that
         even pairs several times the mean overlap leave the gel surfaces apart."""
-        if self.config.contact != "barrier":
+        if not self.config.barrier_contact:
             return requested
         sigma = 2.0 * float(np.mean(self.contact_disk_radii()))
         return min(requested, 0.2 * self.config.barrier_width / sigma)

@@ -15,6 +15,7 @@ from hydrogel_dolfinx.contact.barrier import (
     point_edge_distance,
     serial_ipctk,
 )
+from hydrogel_dolfinx.contact.smooth_barrier import SmoothPeriodicBarrier
 
 KAPPA = 3.0
 
@@ -243,13 +244,14 @@ def two_circles(offset, box, gap=0.04, n=40):
     return x, rest, rings, owner, np.asarray(box, float)
 
 
-def test_pair_across_boundary_equals_pair_inside():
+@pytest.mark.parametrize("kernel", [PeriodicBarrier, SmoothPeriodicBarrier])
+def test_pair_across_boundary_equals_pair_inside(kernel):
     box = [7.3, 4.1]
     dhat = 0.1
     energies = []
     for offset in [(2.0, 1.5), (5.8, 3.5), (-1.2 + 7.3 * 3, -0.2)]:
         x, rest, rings, owner, b = two_circles(offset, box)
-        pb = PeriodicBarrier(rest, rings, owner, BarrierLaw(dhat, KAPPA), skin=0.02)
+        pb = kernel(rest, rings, owner, BarrierLaw(dhat, KAPPA), skin=0.02)
         pb.update(x, b)
         assert pb.contacts() == {(0, 1)}
         energies.append(pb.energy())

@@ -16,6 +16,12 @@ from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
 CONFIG = PackingConfig(n=2, seed=3, n_omega=1 / 20, surface_spacing=0.1, contact="barrier",
                        barrier_width=0.05)
+BARRIERS = ("barrier", "smooth-barrier")  # the plain pair sum and the partition of unity
+
+
+@pytest.fixture(params=BARRIERS)
+def config(request):
+    return dataclasses.replace(CONFIG, contact=request.param)
 
 
 def _squeezed(model: PackingModel, target_gap: float) -> None:
@@ -40,10 +46,10 @@ def _taylor(model, du):
 
 
 @pytest.mark.parallel
-def test_total_energy_taylor_with_the_barrier_across_the_boundary():
+def test_total_energy_taylor_with_the_barrier_across_the_boundary(config):
     comm = MPI.COMM_WORLD
-    model = PackingModel(CONFIG, comm)
-    _squeezed(model, 0.5 * CONFIG.barrier_width)
+    model = PackingModel(config, comm)
+    _squeezed(model, 0.5 * config.barrier_width)
     contact = model.contact
     assert len(contact.active_pairs()) > 10 and contact.energy() > 0
     # pairs between particles that meet across a side of the cell
@@ -52,7 +58,7 @@ def test_total_energy_taylor_with_the_barrier_across_the_boundary():
            for k, m in contact.contacts()]
     assert any(np.any(f) for f in far)
     rng = np.random.default_rng(11 + comm.rank)
-    du = rng.uniform(-1, 1, model.u.x.array.size) * 0.05 * CONFIG.barrier_width
+    du = rng.uniform(-1, 1, model.u.x.array.size) * 0.05 * config.barrier_width
     for rates in _taylor(model, du):
         assert np.all(rates > 1.8), rates
 
@@ -60,7 +66,9 @@ def test_total_energy_taylor_with_the_barrier_across_the_boundary():
 def test_taylor_of_a_surface_folded_onto_itself():
     # one particle's surface: a node pushed across to within d̂/2 of the node opposite it, more
     # than m positions away along the ring (self-contact). The gel elements at the node are
-    # inverted by that, so the barrier item is tested alone, through the same dofs
+    # inverted by that, so the barrier item is tested alone, through the same dofs. (The smooth
+    # barrier counts only pairs outside an edge's line; its fold is a kernel test, through the
+    # same item code, in test_barrier.py)
     import ufl
     from dolfinx import fem
 
@@ -93,11 +101,11 @@ def test_taylor_of_a_surface_folded_onto_itself():
 
 
 @pytest.mark.parallel
-def test_barrier_energy_and_forces_independent_of_partition():
+def test_barrier_energy_and_forces_independent_of_partition(config):
     comm = MPI.COMM_WORLD
-    par, ser = PackingModel(CONFIG, comm), PackingModel(CONFIG, MPI.COMM_SELF)
+    par, ser = PackingModel(config, comm), PackingModel(config, MPI.COMM_SELF)
     for model in (par, ser):
-        _squeezed(model, 0.5 * CONFIG.barrier_width)
+        _squeezed(model, 0.5 * config.barrier_width)
     assert par.box == pytest.approx(ser.box, rel=1e-14)
     assert par.contact.energy() == pytest.approx(ser.contact.energy(), rel=1e-12)
     assert par.contact.contacts() == ser.contact.contacts()
@@ -105,13 +113,14 @@ def test_barrier_energy_and_forces_independent_of_partition():
     assert g_par == pytest.approx(g_ser, rel=1e-10)
 
 
-def test_two_particle_squeeze_is_symmetric():
+@pytest.mark.parametrize("contact", BARRIERS)
+def test_two_particle_squeeze_is_symmetric(contact):
     """Two equal disks at (L/4, L/4), (3L/4, 3L/4) of a square cell: a square lattice turned by
     45°, each touching four images of the other. Squeezed isotropically, the equilibrium keeps
     the lattice's symmetry: isotropic network stress and no shear stress, to the mesh's own
     asymmetry (as for node pairs: ≈ 1e-3 Π at h = 0.1)."""
     config = PackingConfig(n=2, n_omega=1 / 20, surface_spacing=0.1, jitter=0.0,
-                           contact="barrier", barrier_width=0.05)
+                           contact=contact, barrier_width=0.05)
     # the symmetric start meets closest-feature changes often: a larger Newton budget
     _, row = squeezed_pair(config, gap=2 * config.barrier_width, steps=8, max_it=100)
     P = row["pressure"]
@@ -121,9 +130,9 @@ def test_two_particle_squeeze_is_symmetric():
     assert 0 < row["pressure_contact"] < 0.05 * P
 
 
-def test_a_step_into_another_particle_is_cut_before_contact():
-    model = PackingModel(CONFIG, MPI.COMM_SELF)
-    _squeezed(model, 0.9 * CONFIG.barrier_width)
+def test_a_step_into_another_particle_is_cut_before_contact(config):
+    model = PackingModel(config, MPI.COMM_SELF)
+    _squeezed(model, 0.9 * config.barrier_width)
     contact = model.contact
     assert model.solver.admissible()
     # push one particle rigidly into its nearest neighbour by a whole swollen radius
@@ -133,14 +142,17 @@ def test_a_step_into_another_particle_is_cut_before_contact():
     direction = contact.x[contact.owner == other].mean(0) - contact.x[contact.owner == k].mean(0)
     direction /= np.linalg.norm(direction)
     du = np.zeros_like(model.u.x.array).reshape(-1, 2)
-    du[model.particle_of_dof == k] = np.sqrt(CONFIG.j0) * direction
+    du[model.particle_of_dof == k] = np.sqrt(config.j0) * direction
     from dolfinx import fem
 
     step = fem.Function(model.V)
     step.x.array[:] = du.ravel()
     alpha = contact.max_step(model.u, step)
     impact = alpha / contact.margin  # ipctk's time of impact along the step
-    assert 0 < impact < 0.1  # the gap is about d̂, the push a radius
+    # the push (a swollen radius) cannot meet the other surface before closing the smallest
+    # gap, and is cut well before its end (that the cut is tight is checked below: 5 % past it
+    # the surfaces cross)
+    assert contact.min_distance() < impact * np.sqrt(config.j0) and impact < 0.5
     u0 = model.u.x.array.copy()
     model.set_state(u0 + alpha * du.ravel(), model.box)
     assert model.solver.admissible() and contact.min_distance() > 0
@@ -150,13 +162,14 @@ def test_a_step_into_another_particle_is_cut_before_contact():
         assert not model.solver.admissible() and model.solver.energy() == np.inf
 
 
-@pytest.fixture(scope="module")
-def barrier_run(tmp_path_factory):
-    """A barrier compression to φ = 1.3 (files only: tests copy or read it)."""
+@pytest.fixture(scope="module", params=BARRIERS)
+def barrier_run(tmp_path_factory, request):
+    """A barrier compression to φ = 1.3 (files only: tests copy or read it), and its config."""
+    config = dataclasses.replace(CONFIG, contact=request.param)
     out = tmp_path_factory.mktemp("barrier") / "run"
-    compress(CONFIG, CompressionControl(target_pressure=None, target_phi=1.3, shear_eps=None),
+    compress(config, CompressionControl(target_pressure=None, target_phi=1.3, shear_eps=None),
              out, comm=MPI.COMM_SELF, progress=False)
-    return out
+    return out, config
 
 
 def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
@@ -164,11 +177,12 @@ def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
 
     from hydrogel_dolfinx.storage.rundir import read_table
 
+    source, config = barrier_run
     run = tmp_path / "run"
-    shutil.copytree(barrier_run, run)
+    shutil.copytree(source, run)
     before = read_table(run / "compression.csv")
     # resumed and extended: the rows already there stay, the new ones follow
-    rows = compress(CONFIG, CompressionControl(target_pressure=None, target_phi=1.4,
+    rows = compress(config, CompressionControl(target_pressure=None, target_phi=1.4,
                                                shear_eps=None),
                     run, comm=MPI.COMM_SELF, progress=False, resume=True)
     assert rows[-1]["phi"] >= 1.4 and len(rows) > len(before)
@@ -185,7 +199,7 @@ def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
 def test_state_analysis_works_on_a_barrier_state(barrier_run):
     from hydrogel_dolfinx.analysis.state import analyse_state, summary
 
-    model = PackingModel.from_run(barrier_run, comm=MPI.COMM_SELF)
+    model = PackingModel.from_run(barrier_run[0], comm=MPI.COMM_SELF)
     a = analyse_state(model, 1e-4)
     s = summary(a)
     # the facet network joins particles in contact, and the identities hold as for node pairs

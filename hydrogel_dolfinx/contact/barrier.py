@@ -34,6 +34,8 @@ circles, and Newton's line search stalled on it; its
 node shared by two counted edges once (exact for flat and convex surfaces) leaves
 ``-b(|v - u|)`` uncompensated at concave nodes, a strongly concave energy on which the
 inertia-controlled Newton needed shifts of 1e3–1e4 and stopped at its iteration limit.
+What does remove it, :mod:`~hydrogel_dolfinx.contact.smooth_barrier` (``--contact
+smooth-barrier``), weights each edge by a partition of unity along the surface instead.
 
 How ``ipctk`` (1.6.1) computes exactly this (probed; the tests check each fact)
 ------------------------------------------------------------------------------
@@ -396,7 +398,8 @@ class PeriodicBarrier:
         self.rest, self.law, self.skin, self.n = rest, law, skin, n
         self._ring_of = ring_of
         self.weights = vertex_weights(rest, self.edges)
-        self.exclusion = exclusion_width(law.dhat, float(length.min()))
+        self.reach = self._reach(length)
+        self.exclusion = exclusion_width(self.reach, float(length.min()))
         rings_ = [np.asarray(r, dtype=np.int64).reshape(-1) for r in rings]
         self._filter = _exclusion_filter(rings_, self.exclusion, n)
         self._ccd_filter = ipctk.make_static_obstacle_filter(n)
@@ -406,6 +409,10 @@ class PeriodicBarrier:
         self._ref: NDArray[np.float64] | None = None
         self._box = np.zeros(2)
         self._x: NDArray[np.float64] | None = None
+
+    def _reach(self, length: NDArray[np.float64]) -> float:
+        """Farthest a vertex can be from an edge (segment) and still feel it: dhat here."""
+        return self.law.dhat
 
     # ------------------------------------------------------------------ rebuild / update
 
@@ -423,7 +430,7 @@ class PeriodicBarrier:
         """Per-particle lattice shifts, ghost images, collision mesh and filtered candidates."""
         self._lattice = self._cells(x, box)
         y = x + self._lattice * box
-        delta = self.law.dhat + self.skin
+        delta = self.reach + self.skin
         self._map, self._img, self._cedges, self._origin = periodic_images(
             y, self.edges, box, delta
         )
@@ -582,6 +589,10 @@ class PeriodicBarrier:
         self._check()
         return bool(ipctk.has_intersections(self._ccd_mesh, self._yc))
 
+    def inadmissible(self) -> str | None:
+        """Why the current state is outside the model's domain (crossing edges), or None."""
+        return "particle surfaces intersect" if self.intersecting() else None
+
     def max_step(self, dx: ArrayLike) -> float:
         """Largest ``alpha`` in [0, 1] with ``x + a dx`` intersection-free for all ``a <= alpha``
         (ipctk's conservative time of impact on the ghosted mesh; images move with originals).
@@ -594,7 +605,7 @@ class PeriodicBarrier:
         dx = _as_points(dx, self.n, "dx")
         far = max(np.linalg.norm(z - self._ref, axis=1).max(initial=0.0)
                   for z in (self._x, self._x + dx))
-        if far > 0.5 * (self.law.dhat + self.skin):
+        if far > 0.5 * (self.reach + self.skin):
             return self._swept_step(self._x, dx, self._box)
         y1 = self._x + dx + self._lattice * self._box
         z1 = self._collision_positions(y1, self._box)
@@ -609,7 +620,7 @@ class PeriodicBarrier:
         ``alpha = alpha_1 / 2`` if the first half hits, else ``1/2 + alpha_2 / 2``."""
         y0 = x + self._cells(x + 0.5 * dx, box) * box
         try:
-            cmap, img, cedges, _ = periodic_images(y0, self.edges, box, self.law.dhat, y0 + dx)
+            cmap, img, cedges, _ = periodic_images(y0, self.edges, box, self.reach, y0 + dx)
         except ValueError:
             if depth >= 20:
                 raise

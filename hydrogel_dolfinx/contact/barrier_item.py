@@ -32,6 +32,7 @@ from petsc4py import PETSc
 
 from hydrogel_dolfinx import neighbors
 from hydrogel_dolfinx.contact.barrier import BarrierLaw, PeriodicBarrier
+from hydrogel_dolfinx.contact.smooth_barrier import SmoothPeriodicBarrier
 from hydrogel_dolfinx.contact.surface import Surface
 
 __all__ = ["BarrierItem", "stiffness"]
@@ -55,10 +56,12 @@ class BarrierItem:
         skin: candidate-list skin (default: the larger of dhat and the dry surface spacing,
             so that the list is rebuilt about once per half spacing of motion).
         margin: share of the collision-free step a step may use.
+        smooth: the partition-of-unity energy (:mod:`~.smooth_barrier`) instead of the plain
+            pair sum.
     """
 
     def __init__(self, V, mesh_data, n_particles: int, law: BarrierLaw, box, skin=None,
-                 margin: float = 0.9):
+                 margin: float = 0.9, smooth: bool = False):
         if V.ufl_element().embedded_superdegree != 1:
             raise ValueError("the barrier contact acts on P1 surfaces: use degree 1")
         if V.mesh.comm.size > 1:  # every rank runs the kernel: no threads on top of ranks
@@ -73,7 +76,8 @@ class BarrierItem:
         spacing = min(float(np.min(np.linalg.norm(X[r] - X[np.roll(r, -1)], axis=1)))
                       for r in self.surface.rings)
         self.skin = max(law.dhat, spacing) if skin is None else float(skin)
-        self.kernel = PeriodicBarrier(X, self.surface.rings, self.owner, law, skin=self.skin)
+        kernel = SmoothPeriodicBarrier if smooth else PeriodicBarrier
+        self.kernel = kernel(X, self.surface.rings, self.owner, law, skin=self.skin)
         self.box = np.array(box, dtype=float)
         self.x = X.copy()
         self.kernel.update(self.x, self.box)
@@ -112,11 +116,13 @@ class BarrierItem:
                 self.pattern_version += 1
 
     def admissible(self) -> bool:
-        """False if any two surface edges cross (same answer on every rank)."""
-        return not self.kernel.intersecting()
+        """False if any two surface edges cross, or the kernel's law has another reason
+        (same answer on every rank)."""
+        self._violation = self.kernel.inadmissible()
+        return self._violation is None
 
     def violation(self) -> str:
-        return "particle surfaces intersect"
+        return getattr(self, "_violation", None) or "particle surfaces intersect"
 
     # -- item interface ----------------------------------------------------------------------
     def energy(self) -> float:
@@ -157,7 +163,7 @@ class BarrierItem:
         x, rings = self.x, self.surface.rings
         longest = max(float(np.max(np.linalg.norm(x[r] - x[np.roll(r, -1)], axis=1)))
                       for r in rings)
-        cutoff = self.law.dhat + longest
+        cutoff = self.kernel.reach + longest
         return neighbors.allocate(x, self.owner, self.box, cutoff, 0.0).pairs, cutoff
 
     def stress(self) -> np.ndarray:

@@ -1,0 +1,248 @@
+r"""The point–edge barrier without the double count: a partition of unity over the edges.
+
+Why
+---
+The plain pair sum of :mod:`~hydrogel_dolfinx.contact.barrier` adds ``b(d(v, e))`` over every
+edge ``e`` near a vertex ``v``. Two edges sharing a node ``u`` both measure ``|v - u|`` when
+``v``'s closest point is ``u``, so a vertex sliding at a fixed gap over a flat surface feels up
+to 2.6 × the energy above a node: a ripple whose tangential force is a friction of the
+discretisation, 0.14–0.31 of the normal force in registry for every dhat and h
+(``benchmarks/contact_friction.py``). Here each vertex sees every nearby edge with a weight,
+and the weights of the edges of a surface add up to one:
+
+    E = kappa sum_v w_v sum_e omega_e(v) b(d_e(v)),
+    d_e(v)     = n_e · (v - a)                   signed distance to the LINE of e = (a, b),
+                                                 n_e the outward unit normal,
+    omega_e(v) = psi(s / delta_a) psi(s' / delta_b),
+    s = t_e · (v - a),  s' = t_e · (b - v)       (arc coordinates from either end, t_e = e/|e|),
+
+with ``b``, ``w_v`` and ``kappa`` of the plain law, and ``psi`` the C^2 quintic step from 0 at
+-1 to 1 at +1 with ``psi(x) + psi(-x) = 1``. ``delta_u`` is a half-width per NODE (the same on
+both edges at ``u``), so on a straight surface the two ramps at ``u`` cross-fade exactly:
+``sum_e omega_e = 1`` and ``d_e = gap`` for every edge, whatever the spacing or the registry.
+**A flat surface is frictionless**, at every mesh and dhat: the energy of a vertex at gap
+``g`` is ``w kappa b(g)`` at any lateral position. On a curved surface the lines deviate from
+the polygon by ``O(delta theta)`` inside a ramp (``theta`` the turn of the surface at a node),
+``O(h^2)`` once ``delta`` is tied to the mesh. ``E`` is C^2 (``psi``, ``b`` and the line
+distance are), so Newton sees no kink at any closest-feature change.
+
+The ramp half-width is ``delta_u = min(ramp · dhat, 0.25 × the shorter dry edge at u)``:
+inside dhat so that the law tends to the sharp point–edge contact with dhat, and at most a
+quarter edge so that the two ramps of an edge never overlap while edges keep half their dry
+length (checked at every state; a shorter edge makes the state inadmissible, named as such).
+
+Admissibility beyond intersections
+----------------------------------
+Within a ramp past a CONVEX node (the surface turning away from ``v``), the line of an edge
+runs outside the particle: between it and the next edge lies a wedge of depth at most
+``delta tan theta``. A vertex entering it would cross ``d_e = 0`` with ``omega_e > 0``, where
+the barrier is infinite; a state with such a pair (another particle's or an image's vertex in
+the ramp window and less than ``delta`` behind the line: the whole wedge while the surface
+turns by less than 45° at a node) is therefore inadmissible, like an intersecting one, so line
+searches never step over it. (Deeper behind the line lies the particle itself, or, at a corner
+sharper than 45°, the outside beyond its next edge.) The wedge is an ``O(delta theta)``
+exclusion zone around convex corners, of the order of the polygon's own geometric error.
+Pairs of a particle with its own surface (self-contact) are only counted where ``d_e > 0``:
+behind its own lines lie its own vertices beyond the exclusion width, which are not contacts.
+
+Candidates, images and the skin rule are the plain kernel's with the search distance
+``reach = sqrt(dhat^2 + max delta^2)`` in place of dhat: a vertex with ``omega_e > 0`` and
+``|d_e| < dhat`` lies within ``reach`` of the segment. Continuous collision detection and the
+intersection test are ipctk's, unchanged; the energy and its derivatives are computed here,
+since ipctk has no such law.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.sparse as sp
+from numpy.typing import NDArray
+
+from hydrogel_dolfinx.contact.barrier import PeriodicBarrier, barrier
+
+__all__ = ["RAMP", "SmoothPeriodicBarrier", "line_partition_terms", "ramp"]
+
+RAMP = 0.5  # ramp half-width over dhat (before the quarter-edge bound)
+
+# (v, a, b) -> (r, e) = (v - a, b - a), dofs (vx, vy, ax, ay, bx, by) -> (rx, ry, ex, ey)
+_M = np.array([[1, 0, -1, 0, 0, 0], [0, 1, 0, -1, 0, 0],
+               [0, 0, -1, 0, 1, 0], [0, 0, 0, -1, 0, 1]], dtype=np.float64)
+
+
+def ramp(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
+    """``(psi, psi', psi'')`` of the C^2 step: 0 for x <= -1, 1 for x >= 1,
+    ``psi = 6y^5 - 15y^4 + 10y^3`` with ``y = (x + 1)/2``; ``psi(x) + psi(-x) = 1``."""
+    y = np.clip(0.5 * (np.asarray(x, dtype=np.float64) + 1.0), 0.0, 1.0)
+    y2 = y * y
+    psi = y2 * y * (10.0 + y * (6.0 * y - 15.0))
+    dpsi = 15.0 * y2 * (1.0 - y) ** 2  # d/dx = (1/2) d/dy
+    d2psi = 15.0 * y * (1.0 - y) * (1.0 - 2.0 * y)  # (1/4) d2/dy2
+    return psi, dpsi, d2psi
+
+
+def _quotient(u, gu, hu, L, gL, hL):
+    """Gradient and Hessian of ``u / L`` from those of ``u`` and ``L`` (batched)."""
+    g = gu / L[:, None] - (u / L**2)[:, None] * gL
+    outer = np.einsum("pi,pj->pij", gu, gL)
+    h = (hu / L[:, None, None] - (outer + outer.transpose(0, 2, 1)) / (L**2)[:, None, None]
+         - (u / L**2)[:, None, None] * hL
+         + (2.0 * u / L**3)[:, None, None] * np.einsum("pi,pj->pij", gL, gL))
+    return g, h
+
+
+def line_partition_terms(v, a, b, sign, delta_a, delta_b, dhat, order: int = 2):
+    """Per-pair ``f = omega b(d)`` of the module docstring, for (P, 2) arrays ``v, a, b``.
+
+    ``sign`` (P,) is +1 for an edge of a counter-clockwise ring, -1 for a clockwise one (so that
+    ``d > 0`` outside). Returns ``d`` (signed line distance), ``omega``, ``f`` and, for
+    ``order >= 1``, the gradient (P, 6) and for ``order >= 2`` the Hessian (P, 6, 6) of ``f``
+    in the dofs ``(vx, vy, ax, ay, bx, by)``. Pairs with ``d <= 0`` or ``omega = 0`` get
+    ``f = 0`` (the caller decides whether ``d <= 0`` is admissible).
+    """
+    r, e = v - a, b - a
+    P = r.shape[0]
+    L = np.hypot(e[:, 0], e[:, 1])
+    c = r[:, 0] * e[:, 1] - r[:, 1] * e[:, 0]
+    q = np.einsum("pi,pi->p", r, e)
+    d, s = sign * c / L, q / L
+    sp_ = L - s
+    A = ramp(s / delta_a)
+    B = ramp(sp_ / delta_b)
+    omega = A[0] * B[0]
+    on = (omega > 0) & (d > 0) & (d < dhat)
+    bd = barrier(np.where(on, d, dhat), dhat)
+    f = np.where(on, omega * bd[0], 0.0)
+    out = [d, omega, f]
+    if order < 1:
+        return tuple(out)
+    z = np.zeros(P)
+    # first and second derivatives of c, q, L in (rx, ry, ex, ey)
+    gc = np.stack([e[:, 1], -e[:, 0], -r[:, 1], r[:, 0]], 1)
+    gq = np.stack([e[:, 0], e[:, 1], r[:, 0], r[:, 1]], 1)
+    gL = np.stack([z, z, e[:, 0] / L, e[:, 1] / L], 1)
+    hc = np.zeros((4, 4))
+    hc[0, 3] = hc[3, 0] = 1.0
+    hc[1, 2] = hc[2, 1] = -1.0
+    hq = np.zeros((4, 4))
+    hq[0, 2] = hq[2, 0] = hq[1, 3] = hq[3, 1] = 1.0
+    hL = np.zeros((P, 4, 4))
+    hL[:, 2:, 2:] = (np.eye(2)[None] / L[:, None, None]
+                     - np.einsum("pi,pj->pij", e, e) / (L**3)[:, None, None])
+    hc, hq = np.broadcast_to(hc, (P, 4, 4)), np.broadcast_to(hq, (P, 4, 4))
+    gs, hs = _quotient(q, gq, hq, L, gL, hL)
+    gd, hd = _quotient(sign * c, sign[:, None] * gc, sign[:, None, None] * hc, L, gL, hL)
+    gs2, hs2 = gL - gs, hL - hs
+    # f = A(s/da) B(s'/db) b(d): derivatives in (s, s', d)
+    a1, a2 = A[1] / delta_a, A[2] / delta_a**2
+    b1, b2 = B[1] / delta_b, B[2] / delta_b**2
+    F = np.where(on[:, None], np.stack([a1 * B[0] * bd[0], A[0] * b1 * bd[0],
+                                        omega * bd[1]], 1), 0.0)
+    J = np.stack([gs, gs2, gd], 1)  # (P, 3, 4)
+    grad = np.einsum("pk,pki->pi", F, J) @ _M
+    out.append(grad)
+    if order < 2:
+        return tuple(out)
+    HF = np.empty((P, 3, 3))
+    HF[:, 0, 0] = a2 * B[0] * bd[0]
+    HF[:, 1, 1] = A[0] * b2 * bd[0]
+    HF[:, 2, 2] = omega * bd[2]
+    HF[:, 0, 1] = HF[:, 1, 0] = a1 * b1 * bd[0]
+    HF[:, 0, 2] = HF[:, 2, 0] = a1 * B[0] * bd[1]
+    HF[:, 1, 2] = HF[:, 2, 1] = A[0] * b1 * bd[1]
+    HF[~on] = 0.0
+    H = (np.einsum("pki,pkl,plj->pij", J, HF, J)
+         + F[:, 0, None, None] * hs + F[:, 1, None, None] * hs2 + F[:, 2, None, None] * hd)
+    out.append(np.einsum("ki,pkl,lj->pij", _M, H, _M))
+    return tuple(out)
+
+
+def _orientation(rest: NDArray[np.float64], edges: NDArray[np.int64],
+                 ring_of: NDArray[np.int64]) -> NDArray[np.float64]:
+    """+1 per edge of a counter-clockwise ring (shoelace area > 0), -1 for a clockwise one."""
+    p, q = rest[edges[:, 0]], rest[edges[:, 1]]
+    ring = ring_of[edges[:, 0]]
+    area = np.bincount(ring, p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0])
+    return np.where(area[ring] > 0, 1.0, -1.0)
+
+
+class SmoothPeriodicBarrier(PeriodicBarrier):
+    """:class:`~hydrogel_dolfinx.contact.barrier.PeriodicBarrier` with the partition-of-unity
+    energy of the module docstring (same constructor, candidates, images, CCD and queries;
+    :meth:`inadmissible` adds the wedge and ramp checks to the intersection test)."""
+
+    def _reach(self, length: NDArray[np.float64]) -> float:
+        n = self.rest.shape[0]
+        shortest = np.full(n, np.inf)
+        np.minimum.at(shortest, self.edges[:, 0], length)
+        np.minimum.at(shortest, self.edges[:, 1], length)
+        self.delta = np.minimum(RAMP * self.law.dhat, 0.25 * shortest)
+        self.sign = _orientation(self.rest, self.edges, self._ring_of)
+        return float(np.hypot(self.law.dhat, self.delta.max()))
+
+    def update(self, x, box, rebuild: bool = False) -> None:
+        super().update(x, box, rebuild)
+        self._terms = {}
+        self._dist = self._pair_terms(0)[0]
+
+    def _pair_terms(self, order: int):
+        if order not in self._terms:
+            yc, cedge = self._yc, self._cedges[self._ce]
+            ends = self._map[cedge]
+            self._terms[order] = line_partition_terms(
+                yc[self._cv], yc[cedge[:, 0]], yc[cedge[:, 1]], self.sign[self._origin[self._ce]],
+                self.delta[ends[:, 0]], self.delta[ends[:, 1]], self.law.dhat, order)
+        return self._terms[order]
+
+    def _scale(self) -> NDArray[np.float64]:
+        return self.law.stiffness * self.weights[self._map[self._cv]]
+
+    def _collision_dofs(self) -> NDArray[np.int64]:
+        """(P, 6) collision-mesh dofs of each pair's (v, a, b)."""
+        cedge = self._cedges[self._ce]
+        verts = np.c_[self._cv, cedge]
+        return (2 * verts[:, :, None] + np.arange(2)).reshape(-1, 6)
+
+    def energy(self) -> float:
+        self._check()
+        return float(self._scale() @ self._pair_terms(0)[2])
+
+    def _collision_gradient(self) -> NDArray[np.float64]:
+        self._check()
+        g = self._scale()[:, None] * self._pair_terms(1)[3]
+        nc = self._map.size
+        return np.bincount(self._collision_dofs().ravel(), g.ravel(), 2 * nc).reshape(-1, 2)
+
+    def hessian(self) -> sp.csr_matrix:
+        self._check()
+        h = self._scale()[:, None, None] * self._pair_terms(2)[4]
+        dofs = self._collision_dofs()
+        orig = 2 * self._map[dofs // 2] + dofs % 2
+        rows = np.repeat(orig, 6, axis=1).ravel()
+        cols = np.tile(orig, (1, 6)).ravel()
+        return sp.csr_matrix((h.ravel(), (rows, cols)), shape=(2 * self.n, 2 * self.n))
+
+    def _active(self):
+        self._check()
+        d, omega = self._pair_terms(0)[:2]
+        return (omega > 0) & (d > 0) & (d < self.law.dhat)
+
+    def inadmissible(self) -> str | None:
+        """Why the current state is outside the model's domain, or None: crossing edges, a
+        vertex in the wedge behind the line of another particle's edge, or an edge shorter
+        than its two ramps."""
+        reason = super().inadmissible()
+        if reason:
+            return reason
+        d, omega = self._pair_terms(0)[:2]
+        other = ((self.owner[self._cv] != self.owner[self.edges[self._origin[self._ce], 0]])
+                 | (self._ce >= self.edges.shape[0]))
+        cedge = self._map[self._cedges[self._ce]]
+        depth = np.maximum(self.delta[cedge[:, 0]], self.delta[cedge[:, 1]])
+        if np.any(other & (omega > 0) & (d <= 0) & (d > -depth)):
+            return "a surface vertex entered the wedge behind another particle's edge"
+        yc, e = self._yc, self._cedges
+        length = np.linalg.norm(yc[e[:, 1]] - yc[e[:, 0]], axis=1)
+        ends = self._map[e]
+        if np.any(length < self.delta[ends[:, 0]] + self.delta[ends[:, 1]]):
+            return "a surface edge is shorter than its two contact ramps"
+        return None
