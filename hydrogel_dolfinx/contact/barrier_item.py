@@ -83,6 +83,7 @@ class BarrierItem:
         self.kernel.update(self.x, self.box)
         self._pairs = self.kernel.coupling_pairs()
         self.pattern_version = 0
+        self._violation: str | None = None
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -122,7 +123,7 @@ class BarrierItem:
         return self._violation is None
 
     def violation(self) -> str:
-        return getattr(self, "_violation", None) or "particle surfaces intersect"
+        return self._violation or "particle surfaces intersect"
 
     # -- item interface ----------------------------------------------------------------------
     def energy(self) -> float:

@@ -185,6 +185,11 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         self._dist = self._pair_terms(0)[0]
 
     def _pair_terms(self, order: int):
+        """The per-pair terms up to ``order`` at the current state (a higher order made
+        already holds the lower ones)."""
+        for have in range(order, 3):
+            if have in self._terms:
+                return self._terms[have]
         if order not in self._terms:
             yc, cedge = self._yc, self._cedges[self._ce]
             ends = self._map[cedge]
