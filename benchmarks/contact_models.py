@@ -7,7 +7,7 @@ free swelling to Π = 10 NkT with μ at every state:
 * the barrier on the default mesh for d̂ = 0.1, 0.03, 0.01 (and 0.003 where it runs);
 * the barrier at the smallest d̂ on the finer meshes h = 0.05 and 0.035;
 * the smooth barrier (partition of unity over the edges: no discretisation friction) for
-  d̂ = 0.1, 0.03, 0.01 on the default mesh, and d̂ = 0.03 on h = 0.05.
+  d̂ = 0.1, 0.03, 0.01 on the default mesh, and d̂ = 0.03 on h = 0.05 and 0.035.
 
 Per variant and NΩ: μ(Π) binned in 1-NkT bins over the tangent states (mean ± s.e. over the
 states of all seeds), Π(φ) against the monolith, the skin fraction 1 − A_gel/A_cell, the
@@ -57,7 +57,23 @@ VARIANTS = {
                     "smooth barrier, d̂ = 0.01"),
     "smooth_0.03_h0.05": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
                            "--resolution", "fine"], "smooth barrier, d̂ = 0.03, h = 0.05"),
+    "smooth_0.03_h0.035": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
+                            "--resolution", "accurate"], "smooth barrier, d̂ = 0.03, h = 0.035"),
+    # the same law and mesh as smooth_0.01, solved with the definite polish (the plain one
+    # stalls at the first state of NΩ = 1/133); reported with smooth_0.01 (POOLED)
+    "smooth_0.01_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.01",
+                              "--polish", "definite"], "smooth barrier, d̂ = 0.01"),
+    # h = 0.035 at NΩ = 1/133 stops near jamming with the plain polish (Π = 0.11, seed 1)
+    "smooth_0.03_h0.035_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
+                                     "--resolution", "accurate", "--polish", "definite"],
+                                    "smooth barrier, d̂ = 0.03, h = 0.035"),
+    # the definite polish against the plain one, on runs the plain polish completes
+    "smooth_0.03_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
+                              "--polish", "definite"],
+                             "smooth barrier, d̂ = 0.03, definite polish"),
 }
+POOLED = {"smooth_0.01_definite": "smooth_0.01",  # variant: the variant it is reported with
+          "smooth_0.03_h0.035_definite": "smooth_0.03_h0.035"}
 COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin_fraction",
            "energy_elastic", "energy_contact", "pressure_contact", "snes_iterations",
            "rearrangement", "negative_eigenvalues", "max_stretch_ratio", "wall_s",
@@ -134,7 +150,8 @@ def _summary_rows(groups: dict) -> list[list]:
 
 def _family(prefix: str) -> list[str]:
     """The default-mesh variants of one barrier law ("barrier" or "smooth"), by d̂."""
-    return [v for v in VARIANTS if v.startswith(prefix + "_") and "_h" not in v]
+    return [v for v in VARIANTS
+            if v.startswith(prefix + "_") and "_h" not in v and "_definite" not in v]
 
 
 def _extrapolate(groups: dict, n_omega: str, edges, prefix: str) -> list[list]:
@@ -162,6 +179,144 @@ def _extrapolate(groups: dict, n_omega: str, edges, prefix: str) -> list[list]:
             mu0 = f"{coef[0]:.4f} ± {np.sqrt(cov[0, 0]):.4f}"
         rows.append([f"{lo:g}–{hi:g}", *cells, mu0])
     return rows
+
+
+def _refined(variant: str) -> str:
+    """The default-mesh variant a refined one repeats."""
+    return variant.rsplit("_h", 1)[0]
+
+
+def _mesh_rows(groups: dict, n_omega: str, edges, fine: str) -> list[list]:
+    """Per Π bin: μ on the default mesh over the seeds the refined variant ``fine`` has, μ on
+    the refined mesh, their relative difference (± from the two standard errors)."""
+    runs = groups.get((fine, n_omega), [])
+    seeds = {r["seed"] for r in runs}
+    coarse = [r for r in groups.get((_refined(fine), n_omega), []) if r["seed"] in seeds]
+    a = runsets.binned(coarse, "mu_linear", edges)
+    b = runsets.binned(runs, "mu_linear", edges)
+    rows = []
+    for (lo, hi), (m1, s1, n1), (m2, s2, n2) in zip(zip(edges[:-1], edges[1:], strict=True), a,
+                                                    b, strict=True):
+        rel = (f"{100 * (m2 / m1 - 1):+.1f} ± {100 * np.hypot(s1, s2) / m1:.1f} %"
+               if n1 > 1 and n2 > 1 else "—")
+        rows.append([f"{lo:g}–{hi:g}", *(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—"
+                                         for m, s, n in ((m1, s1, n1), (m2, s2, n2))), rel])
+    return rows
+
+
+def _mesh_lines(groups: dict, n_omega: str, edges) -> list[str]:
+    lines = []
+    for fine in (v for v in VARIANTS if "_h" in v):
+        if (fine, n_omega) not in groups:
+            continue
+        seeds = sorted({r["seed"] for r in groups[(fine, n_omega)]})
+        base = VARIANTS[_refined(fine)][1]
+        lines += [f"### μ(Π) as h → 0: {base}, NΩ = {n_omega}", "",
+                  f"The same seeds ({', '.join(map(str, seeds))}) on the default mesh "
+                  f"(h = 0.07) and refined ({VARIANTS[fine][1].rsplit(', ', 1)[-1]}); the "
+                  "paths differ (rearrangements), so only the bins compare.", ""]
+        lines += harness.table(["Π bin", "h = 0.07", VARIANTS[fine][1].rsplit(", ", 1)[-1],
+                                "refined against default"],
+                               _mesh_rows(groups, n_omega, edges, fine)) + [""]
+    return lines
+
+
+SKIN_FREE_LEVELS = ("smooth_0.03", "smooth_0.03_h0.05", "smooth_0.03_h0.035")  # h ↓
+SKIN_FREE_WIDTHS = ("smooth_0.03", "smooth_0.01")  # d̂ ↓, on the default mesh
+SKIN_FREE_EDGES = np.array([3.0, 5.0, 7.0, 10.0 + 1e-9])  # the smooth part of the branch
+
+
+def _common(groups: dict, n_omega: str, variants) -> list[list[dict]]:
+    """The runs of each variant restricted to the seeds every variant has."""
+    runs = [groups.get((v, n_omega), []) for v in variants]
+    seeds = set.intersection(*({r["seed"] for r in rs} for rs in runs)) if runs else set()
+    return [[r for r in rs if r["seed"] in seeds] for rs in runs]
+
+
+def _skin_free_rows(groups: dict, n_omega: str) -> list[list]:
+    """Per wide Π bin: μ of the smooth barrier at d̂ = 0.03 on h = 0.07, 0.05, 0.035 (the same
+    seeds), the order the three observe, the d̂ factor μ(0.01)/μ(0.03) on the default mesh
+    (both NΩ pooled, same seeds), and the estimate μ* = μ(h = 0.035) × factor. Its error bar
+    adds in quadrature the finest mesh's standard error, the h error left if the convergence
+    were only first order, |d₂|/(r − 1) with d₂ the last difference and r = 0.05/0.035 (the
+    slowest rate a P1 discretisation of a smooth solution has; the observed orders scatter
+    too much to be used), and the whole d̂ correction (nothing is known below d̂ = 0.01)."""
+    h = np.array([0.07, 0.05, 0.035])
+    levels = [runsets.binned(rs, "mu_linear", SKIN_FREE_EDGES)
+              for rs in _common(groups, n_omega, SKIN_FREE_LEVELS)]
+    pairs = [_common(groups, w, SKIN_FREE_WIDTHS) for w in N_OMEGAS]
+    wide = [runsets.binned([r for p in pairs for r in p[i]], "mu_linear", SKIN_FREE_EDGES)
+            for i in range(2)]
+    rows = []
+    for b, (lo, hi) in enumerate(zip(SKIN_FREE_EDGES[:-1], SKIN_FREE_EDGES[1:], strict=True)):
+        mu = np.array([lv[b][0] if lv[b][2] > 1 else np.nan for lv in levels])
+        se = np.array([lv[b][1] for lv in levels])
+        order = harness.richardson(mu, h)[1] if np.isfinite(mu).all() else np.nan
+        (m3, _, n3), (m1, _, n1) = wide[0][b], wide[1][b]
+        factor = m1 / m3 if n3 > 1 and n1 > 1 else np.nan
+        cells = [f"{m:.4f} ± {e:.4f}" if np.isfinite(m) else "—"
+                 for m, e in zip(mu, se, strict=True)]
+        est = "—"
+        if np.isfinite(mu[1:]).all() and np.isfinite(factor):
+            star = mu[2] * factor
+            h_err = abs(mu[1] - mu[2]) / (h[1] / h[2] - 1.0)
+            est = f"{star:.3f} ± {np.sqrt(se[2] ** 2 + h_err ** 2 + (star - mu[2]) ** 2):.3f}"
+        rows.append([f"{lo:g}–{min(hi, TARGET):g}", *cells,
+                     f"{order:.1f}" if np.isfinite(order) else "— (no monotone trend)",
+                     f"{factor:.4f}" if np.isfinite(factor) else "—", est])
+    return rows
+
+
+def _skin_free_lines(groups: dict) -> list[str]:
+    if not any((SKIN_FREE_LEVELS[-1], w) in groups for w in N_OMEGAS):
+        return []
+    lines = ["### An estimate of the skin-free μ(Π)", "",
+             "Smooth barrier, d̂ = 0.03, on h = 0.07, 0.05 and 0.035 (the seeds all three "
+             "have; paths differ between meshes, so only the bins compare). The estimate is "
+             "the finest mesh's μ times the d̂ factor μ(d̂ = 0.01)/μ(d̂ = 0.03) of the default "
+             "mesh (both NΩ pooled, the seeds both have; it assumes the d̂ and h effects "
+             "separate). Its error bar adds in quadrature the finest mesh's standard error "
+             "(over states), the h error a first-order convergence would leave, "
+             "|μ(0.05) − μ(0.035)|/(0.05/0.035 − 1), and the whole d̂ correction. Standard "
+             "errors over the states of few runs understate the spread between packings.", ""]
+    for n_omega in N_OMEGAS:
+        if (SKIN_FREE_LEVELS[-1], n_omega) not in groups:
+            continue
+        lines += [f"NΩ = {n_omega}:", "",
+                  *harness.table(["Π bin", "h = 0.07", "h = 0.05", "h = 0.035",
+                                  "observed order in h", "d̂ factor",
+                                  "μ* (skin-free estimate)"],
+                                 _skin_free_rows(groups, n_omega)), ""]
+    figure = _skin_free_figure(groups, harness.output_dir(NAME) / "skin_free.png")
+    return lines + [f"![μ(Π) as h → 0 and the skin-free estimate]({figure.name})", ""]
+
+
+def _skin_free_figure(groups: dict, path: Path) -> Path:
+    """Per NΩ: μ(Π) in 1-NkT bins on the three meshes (same seeds), and the estimate μ*."""
+    edges = np.arange(0.0, TARGET + 1.0, 1.0)
+    mid = 0.5 * (edges[:-1] + edges[1:])
+    fig = harness.figure(figsize=(9, 3.8))
+    axes = fig.subplots(1, len(N_OMEGAS), sharey=True)
+    for ax, n_omega in zip(axes, N_OMEGAS, strict=True):
+        for h, runs in zip((0.07, 0.05, 0.035), _common(groups, n_omega, SKIN_FREE_LEVELS),
+                           strict=True):
+            b = np.array(runsets.binned(runs, "mu_linear", edges))
+            ok = b[:, 2] > 1
+            ax.errorbar(mid[ok], b[ok, 0], yerr=b[ok, 1], marker="o", ms=3,
+                        label=f"h = {h:g}")
+        est = [(0.5 * (lo + hi), *map(float, r[-1].split(" ± ")))
+               for r, lo, hi in zip(_skin_free_rows(groups, n_omega), SKIN_FREE_EDGES[:-1],
+                                    np.minimum(SKIN_FREE_EDGES[1:], TARGET), strict=True)
+               if r[-1] != "—"]
+        if est:
+            x, m, e = np.array(est).T
+            ax.errorbar(x, m, yerr=e, fmt="s", color="k", capsize=3,
+                        label="μ* (h → 0, d̂ → 0 estimate)")
+        ax.set(xlabel="Π / NkT", title=f"smooth barrier, d̂ = 0.03, NΩ = {n_omega}")
+        ax.legend(fontsize=7, loc="lower right")
+    axes[0].set(ylabel="μ / NkT (tangent states)")
+    fig.tight_layout()
+    return harness.save_figure(fig, path)
 
 
 def _figure(groups: dict, edges, path: Path) -> Path:
@@ -192,7 +347,7 @@ def _facet_lines(data: dict) -> list[str]:
     for key, f in data.get("facets", {}).items():
         r = data["runs"].get(key.split("/")[0])
         if r is not None and f.get("tangent") and "failed" not in f:
-            per.setdefault((r["variant"], r["n_omega"]), []).append(f)
+            per.setdefault((POOLED.get(r["variant"], r["variant"]), r["n_omega"]), []).append(f)
     if not per:
         return []
     rows = []
@@ -213,7 +368,7 @@ def report(args) -> list[Path]:
     data = harness.read_data(NAME)
     groups: dict = {}
     for r in data["runs"].values():
-        groups.setdefault((r["variant"], r["n_omega"]), []).append(r)
+        groups.setdefault((POOLED.get(r["variant"], r["variant"]), r["n_omega"]), []).append(r)
     groups = dict(sorted(groups.items(), key=lambda kv: (list(VARIANTS).index(kv[0][0]),
                                                           kv[0][1])))
     edges = np.arange(0.0, TARGET + 1.0, 1.0)
@@ -246,6 +401,7 @@ def report(args) -> list[Path]:
                     f"{names[-1].split('= ')[-1]} against {names[-2].split('= ')[-1]}")
             lines += harness.table(["Π bin", *names, last],
                                    _extrapolate(groups, n_omega, edges, prefix)) + [""]
+        lines += _mesh_lines(groups, n_omega, edges)
         lines += [f"### μ(Π), every variant, NΩ = {n_omega}", ""]
         rows = [[f"{lo:g}–{hi:g}"] for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
         header = ["Π bin"]
@@ -257,6 +413,7 @@ def report(args) -> list[Path]:
             for row, (m, s, n) in zip(rows, bins, strict=True):
                 row.append(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—")
         lines += harness.table(header, rows) + [""]
+    lines += _skin_free_lines(groups)
     lines += _facet_lines(data)
     figure = _figure(groups, edges, harness.output_dir(NAME) / "contact_models.png")
     lines += [f"![μ(Π), skin fraction, Π(φ)]({figure.name})", ""]

@@ -1,18 +1,20 @@
 """High pressure with the barrier contact: packings to Π = 30 NkT, and surfaces that fold.
 
-N = 9 and 16, NΩ = 1/20, 1/133, 1/754, seeds 1–3 (`--seeds`), the default mesh, the barrier contact
-(d̂ = 0.03, self-contact included), compressed to Π = 30 NkT without μ. Per run: how far it
-got and why it stopped; the first state with a self-contact (a surface folded onto itself: a
-crease) — its Π, φ and the largest principal-stretch ratio λ₁/λ₂ of its cells — set against
-the neo-Hookean creasing threshold (a surface crease forms at about 35 % compression, a
-principal-stretch ratio ≈ 2.4; Hong, Zhao & Suo 2009). The figure draws the creased surface of
-the first run that has one.
+N = 9 and 16, NΩ = 1/20, 1/133, 1/754, seeds 1–3 (`--seeds`), the default mesh, a barrier
+contact law (`--contact barrier` or `smooth-barrier`, d̂ = 0.03, self-contact included),
+compressed to Π = 30 NkT without μ. Per run: how far it got and why it stopped; the first
+state with a self-contact (a surface folded onto itself: a crease) — its Π, φ and the largest
+principal-stretch ratio λ₁/λ₂ of its cells — set against the neo-Hookean creasing threshold (a
+surface crease forms at about 35 % compression, a principal-stretch ratio ≈ 2.4; Hong, Zhao &
+Suo 2009). The figure draws the creased surface of the first run that has one.
 
-    python benchmarks/high_pressure.py [--workers 2] [--seeds 1-3] [--report-only]
+    python benchmarks/high_pressure.py [--workers 2] [--seeds 1-3] [--sides 3,4]
+                                       [--contact barrier|smooth-barrier] [--report-only]
     python benchmarks/high_pressure.py --seeds 1-2 --finished-only   # what is done so far
 
-Runs in ``output/high_pressure/runs`` (resumable); raw results (per state: Π, φ, λ₁/λ₂,
-self-contacts, iterations) in ``benchmarks/data/high_pressure.json``.
+Runs in ``output/high_pressure/runs`` (resumable; the smooth barrier's are named
+``smooth_…``); raw results (per state: Π, φ, λ₁/λ₂, self-contacts, iterations) in
+``benchmarks/data/high_pressure.json``, merged run by run: measuring a subset keeps the rest.
 """
 
 from __future__ import annotations
@@ -34,8 +36,17 @@ COLUMNS = ("pressure", "phi", "max_stretch_ratio", "self_contacts", "snes_iterat
            "min_gap_over_dhat")
 
 
-def _name(n: int, n_omega: str, seed: int) -> str:
-    return f"n{n}_nomega{n_omega.replace('/', '_')}_seed{seed}"
+CONTACTS = {"barrier": "", "smooth-barrier": "smooth_"}  # law: prefix of its run names
+LABELS = {"barrier": "barrier", "smooth-barrier": "smooth barrier"}
+
+
+def _name(n: int, n_omega: str, seed: int, contact: str = "barrier") -> str:
+    return f"{CONTACTS[contact]}n{n}_nomega{n_omega.replace('/', '_')}_seed{seed}"
+
+
+def extra(contact: str) -> list[str]:
+    """The options of one high-pressure compression, besides size, NΩ, seed and target."""
+    return ["--contact", contact, "--barrier-width", str(DHAT), "--no-shear", "--snapshots", ""]
 
 
 def run(args) -> None:
@@ -43,17 +54,17 @@ def run(args) -> None:
     from hydrogel_dolfinx.cli import parse_seeds
     from hydrogel_dolfinx.protocols.ensemble import launch
 
-    jobs = [(n, w, s) for s in parse_seeds(args.seeds) for w in N_OMEGAS for n in SIDES]
+    sides = [int(n) for n in args.sides.split(",")]
+    jobs = [(n, w, s) for s in parse_seeds(args.seeds) for w in N_OMEGAS for n in sides]
 
     def one(job):
         n, n_omega, seed = job
-        return launch(OUT / "runs", n, n_omega, seed, TARGET, name=_name(n, n_omega, seed),
-                      extra=["--contact", "barrier", "--barrier-width", str(DHAT),
-                             "--no-shear", "--snapshots", ""])
+        return launch(OUT / "runs", n, n_omega, seed, TARGET,
+                      name=_name(n, n_omega, seed, args.contact), extra=extra(args.contact))
 
     interrupted = []
     if args.finished_only:  # what is on disk, nothing started or resumed
-        paths = [OUT / "runs" / _name(*job) for job in jobs]
+        paths = [OUT / "runs" / _name(*job, args.contact) for job in jobs]
         done = [(j, p) for j, p in zip(jobs, paths, strict=True) if (p / "run.json").exists()
                 and load_run(p)["status"] != "running"]
         interrupted = [p.name for p in paths if p not in {q for _, q in done}]
@@ -62,16 +73,20 @@ def run(args) -> None:
         with ThreadPoolExecutor(args.workers) as pool:
             paths = list(pool.map(one, jobs))
         harness.check_runs(paths)
-    data = {"runs": {}, "left_out": interrupted}
+    data = harness.read_data(NAME, required=False) or {"runs": {}}
+    data["left_out"] = sorted(set(data.get("left_out", [])) - {p.name for p in paths}
+                              | set(interrupted))
     for (n, n_omega, seed), path in zip(jobs, paths, strict=True):
         r = load_run(path)
         data["runs"][path.name] = {
-            "n": n, "n_omega": n_omega, "seed": seed, "status": r["status"],
+            "n": n, "n_omega": n_omega, "seed": seed, "contact": args.contact,
+            "status": r["status"],
             "wall_s": r["info"].get("wall_s"),
             "columns": {k: r["columns"][k].tolist() for k in COLUMNS if k in r["columns"]}}
-    data["distortion"] = _distortion(data, paths)
+    every = [OUT / "runs" / name for name in data["runs"]]
+    data["distortion"] = _distortion(data, every)
     harness.write_data(NAME, data)
-    _crease_figure(data, paths)
+    _crease_figure(data, every)
 
 
 def _first_crease(run: dict) -> tuple[float, float, float] | None:
@@ -169,22 +184,48 @@ def _distortion(data: dict, paths: list[Path]) -> dict | None:
     return out
 
 
+def _summary(data: dict) -> list[list]:
+    """Per law, N and NΩ: how many runs reached the target, and the lowest Π where one stopped."""
+    groups: dict = {}
+    for r in data["runs"].values():
+        key = (r.get("contact", "barrier"), r["n"] ** 2, r["n_omega"])
+        groups.setdefault(key, []).append(r)
+    rows = []
+    for (contact, n, n_omega), runs in sorted(groups.items(), key=lambda kv: (
+            list(CONTACTS).index(kv[0][0]), kv[0][1], N_OMEGAS.index(kv[0][2]))):
+        reached = [max(harness.num(v) for v in r["columns"]["pressure"]) for r in runs]
+        done = sum(r["status"] == "completed" for r in runs)
+        stopped = [p for p, r in zip(reached, runs, strict=True) if r["status"] != "completed"]
+        rows.append([LABELS[contact], n, n_omega, f"{done} of {len(runs)}",
+                     f"{min(stopped):.2f}" if stopped else "—",
+                     sum(_first_crease(r) is not None for r in runs)])
+    return rows
+
+
 def report(args) -> list[Path]:
     data = harness.read_data(NAME)
     rows = []
-    for name, r in data["runs"].items():
+    for name, r in sorted(data["runs"].items(), key=lambda kv: (
+            list(CONTACTS).index(kv[1].get("contact", "barrier")), kv[1]["seed"],
+            N_OMEGAS.index(kv[1]["n_omega"]), kv[1]["n"])):
         c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
         crease = _first_crease(r)
-        rows.append([name, r["status"], f"{c['pressure'].max():.2f}", f"{c['phi'].max():.4f}",
+        rows.append([name, LABELS[r.get("contact", "barrier")], r["status"],
+                     f"{c['pressure'].max():.2f}", f"{c['phi'].max():.4f}",
                      f"{c['max_stretch_ratio'].max():.2f}",
                      "none" if crease is None else
                      f"Π = {crease[0]:.2f}, φ = {crease[1]:.4f}, λ₁/λ₂ = {crease[2]:.2f}",
                      f"{np.nanmin(c['min_gap_over_dhat']):.3f}",
                      f"{harness.num(r['wall_s']):.0f}"])
-    lines = [f"Barrier contact (d̂ = {DHAT:g}), default mesh, to Π = {TARGET:g} NkT without μ; "
-             f"machine {harness.machine_line(data['machine'])}. The neo-Hookean crease forms "
-             f"near λ₁/λ₂ ≈ {CREASE_RATIO:g}.", ""]
-    lines += harness.table(["run", "status", "Π reached", "φ reached", "largest λ₁/λ₂",
+    lines = [f"Barrier contact laws (plain point–edge and smooth, d̂ = {DHAT:g}), default mesh, "
+             f"to Π = {TARGET:g} NkT without μ; machine "
+             f"{harness.machine_line(data['machine'])}. The neo-Hookean crease forms near "
+             f"λ₁/λ₂ ≈ {CREASE_RATIO:g}.", "",
+             "### Per law, size and NΩ", ""]
+    lines += harness.table(["law", "N", "NΩ", f"reached Π = {TARGET:g}",
+                            "lowest Π of a run that stopped", "runs with a self-contact"],
+                           _summary(data)) + ["", "### Per run", ""]
+    lines += harness.table(["run", "law", "status", "Π reached", "φ reached", "largest λ₁/λ₂",
                             "first self-contact", "smallest gap / d̂", "wall (s)"], rows) + [""]
     if data.get("left_out"):
         lines += [f"Not finished when these data were collected (left out): "
@@ -203,6 +244,9 @@ def report(args) -> list[Path]:
 def options(p) -> None:
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--seeds", default="1-3")
+    p.add_argument("--sides", default=",".join(map(str, SIDES)),
+                   help="particles per side, comma list (N = n²)")
+    p.add_argument("--contact", choices=list(CONTACTS), default="barrier")
     p.add_argument("--finished-only", action="store_true",
                    help="collect the finished runs on disk; start or resume none")
 

@@ -38,14 +38,16 @@ class Benchmark:
     reports: tuple[str, ...]  # markdown under output/<name>/, in RESULTS.md in this order
     figures: tuple[str, ...] = ()
     archived: tuple[str, ...] = ()  # files under archive/: an earlier version's report
+    data: str = ""  # the data file it reports on, when not its own (a derived report)
 
     def has_data(self) -> bool:
-        return harness.data_path(self.name).exists()
+        return harness.data_path(self.data or self.name).exists()
 
 
 # in the order they run: savings quotes resolution's data, resolution_ensemble reuses the
 # runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots,
-# fixed_barrier the snapshots of contact_models, paper_solver the runs of paper_definitions
+# fixed_barrier the snapshots of contact_models (mu_certificate its data), paper_solver the
+# runs of paper_definitions
 BENCHMARKS = (
     Benchmark("solvers", "Solvers side by side", ("solvers.md",), ("solvers.png",)),
     Benchmark("resolution", "Resolution and contact parameters", ("resolution.md",),
@@ -69,8 +71,10 @@ BENCHMARKS = (
     Benchmark("profile", "Where the time of a compression goes", ("profile.md",)),
     Benchmark("engine", "The engine before and after the speed work", ("engine.md",)),
     Benchmark("contact_models", "Contact models: the barrier as d̂ → 0 beside node pairs",
-              ("contact_models.md",), ("contact_models.png",)),
-    Benchmark("high_pressure", "High pressure with the barrier contact", ("high_pressure.md",),
+              ("contact_models.md",), ("contact_models.png", "skin_free.png")),
+    Benchmark("mu_certificate", "Which states need μ's strain step", ("mu_certificate.md",),
+              data="contact_models"),
+    Benchmark("high_pressure", "High pressure with the barrier contacts", ("high_pressure.md",),
               ("crease.png", "distortion.png")),
     Benchmark("fixed_barrier", "Barrier μ at fixed states: d̂ and h", ("fixed_barrier.md",)),
     Benchmark("contact_friction", "Friction of the discretised contact laws",

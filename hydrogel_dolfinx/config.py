@@ -35,6 +35,7 @@ __all__ = ["CONTACT_MODELS", "RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig",
 
 CONTACT_MODELS = ("node-pair", "barrier", "smooth-barrier")
 BARRIER_MODELS = ("barrier", "smooth-barrier")  # the point–edge barriers (contact.barrier*)
+POLISH_MODES = ("plain", "definite")  # solver.minimiser: the phase after the energy goes blind
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
@@ -126,6 +127,11 @@ class PackingConfig:
                               "rc")
     atol: float = parameter(1e-9, "‖∇E‖₂ accepted as equilibrium", "NkT·dry length")
     newton_iterations: int = parameter(40, "Newton iterations per solve phase")
+    polish: str = parameter(
+        "plain", "Newton once the energy's round-off hides its decrease: plain (no inertia "
+        "correction, residual line search; converges to saddles too) or definite (the "
+        "inertia-corrected step, critical-point line search from gradients alone)",
+        kind="str", choices=POLISH_MODES)
     # core–shell particles: these particles get a concentric core of dry radius
     # core_radius × their own, made of NΩ = core_n_omega (same χ); the rest is the shell
     core_particles: tuple[int, ...] = parameter(
@@ -215,6 +221,9 @@ class PackingConfig:
         if self.contact not in CONTACT_MODELS:
             raise ParameterError("contact", f"contact must be one of {list(CONTACT_MODELS)}, "
                                  f"got {self.contact!r}")
+        if self.polish not in POLISH_MODES:
+            raise ParameterError("polish", f"polish must be one of {list(POLISH_MODES)}, "
+                                 f"got {self.polish!r}")
         if self.barrier_contact:
             self._validate_barrier()
             return

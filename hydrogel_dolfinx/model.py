@@ -93,7 +93,7 @@ class PackingModel:
         self.domain = JacobianDomain(self.u)
         self.solver = Equilibrium(
             self.u, energy, items=[self.domain, self.contact], atol=config.atol,
-            max_it=config.newton_iterations
+            max_it=config.newton_iterations, polish=config.polish
         )
         self.probe = StateProbe(self.u, n_omega, chi, j0, dx=dx, domain=self.domain)
         self.law = law

@@ -213,7 +213,8 @@ def test_bad_barrier_input_names_the_parameter():
                          ({"barrier_width": -0.01}, "barrier_width"),
                          ({"barrier_width": 0.3}, "barrier_width"),
                          ({"barrier_pressure": 0.0}, "barrier_pressure"),
-                         ({"degree": 2}, "degree"), ({"contact": "glue"}, "contact")]:
+                         ({"degree": 2}, "degree"), ({"contact": "glue"}, "contact"),
+                         ({"polish": "hard"}, "polish")]:
         with pytest.raises(ParameterError) as err:
             dataclasses.replace(CONFIG, **kwargs)
         assert err.value.parameter == name
@@ -235,3 +236,17 @@ def test_a_start_that_intersects_is_refused(tmp_path, monkeypatch):
         compress(CONFIG, CompressionControl(target_pressure=1.0), tmp_path / "run",
                  comm=MPI.COMM_SELF, progress=False)
 
+
+
+@pytest.mark.slow
+def test_the_definite_polish_gets_a_stiff_barrier_past_jamming(tmp_path):
+    # 16 particles, d̂ = 0.01, NΩ = 1/133, seed 1: with the plain polish the first state past
+    # jamming stalls at ‖∇E‖ ≈ 2e-6 (Newton without inertia correction wanders over four
+    # negative curvatures for 400 iterations); the definite polish must reach atol there and
+    # a minimum, and the next compression step must follow
+    config = PackingConfig(n=4, seed=1, n_omega=1 / 133, contact="smooth-barrier",
+                           barrier_width=0.01, polish="definite")
+    rows = compress(config, CompressionControl(target_pressure=1e-3, shear_eps=None),
+                    tmp_path / "run", comm=MPI.COMM_SELF, progress=False)
+    assert len(rows) >= 2 and rows[-1]["pressure"] >= 1e-3
+    assert all(r["negative_eigenvalues"] == 0 for r in rows)

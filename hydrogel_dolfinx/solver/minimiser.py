@@ -15,11 +15,16 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
 * **Steps the items accept.** Before the line search the step is shortened to the smallest
   ``max_step`` of the items (the J > 1 domain: fraction to the boundary; contact: no pair may
   close by more than half); a trial state that an item finds inadmissible has energy +∞.
-* **Energy line search, then residual polish.** Phase 1 backtracks on the energy; it also
-  carries soft modes (a particle leaving a contact) to their end. Once the energy decrease of
-  a step drops below round-off, its line search stalls and phase 2 finishes with plain Newton
-  steps (no inertia correction) under a residual-norm line search; whether the point reached
-  is a minimum is then checked by the caller with :meth:`Equilibrium.inertia`.
+* **Energy line search, then polish.** Phase 1 backtracks on the energy; it also carries
+  soft modes (a particle leaving a contact) to their end. Once the energy decrease of a step
+  drops below round-off, its line search stalls and phase 2 finishes without the energy:
+  phase 2 takes plain Newton steps (no inertia correction) under a residual-norm line search,
+  which converges to saddles too. ``polish="definite"`` first tries phase 3: phase 1's
+  inertia-corrected step with the root of the directional derivative along it (PETSc's
+  critical-point line search), which needs gradients only and still descends where the
+  Hessian is indefinite (a stiff barrier near jamming); where its secant meets round-off
+  (‖∇E‖ within a few atol) phase 2 finishes. Whether the point reached is a minimum is then
+  checked by the caller with :meth:`Equilibrium.inertia`.
 
 A solve is accepted only if SNES's converged reason is positive at the absolute residual
 tolerance ``atol`` (ℓ² norm of the nodal force vector, in NkT × dry length) and every item
@@ -95,9 +100,12 @@ class Equilibrium:
                  bcs: Sequence[fem.DirichletBC] = (), items: Sequence[EnergyItem] = (),
                  atol: float = 1e-9, polish_atol: float = 1e-5, shift_factor: float = 1.0,
                  shift_reference: float = 1.0, max_it: int = 100, prefix: str = "hydrogel_",
-                 monitor=None):
+                 polish: str = "plain", monitor=None):
         if atol <= 0:
             raise ValueError(f"atol must be > 0, got {atol}")
+        if polish not in ("plain", "definite"):
+            raise ValueError(f"polish must be 'plain' or 'definite', got {polish!r}")
+        self.polish = polish
         self.u = u
         self.bcs = list(bcs)
         self.items = list(items)
@@ -247,7 +255,7 @@ class Equilibrium:
         except linalg.FactorisationError:
             self._linear_failed = True
             return
-        if self._phase != 1:
+        if self._phase == 2:  # the plain polish: Newton's own step, saddles allowed
             return
         if self.linear.inertia()[0] > 0:
             self.negative_curvature_seen += 1
@@ -306,7 +314,9 @@ class Equilibrium:
             snes.setKSP(self.linear.ksp)  # one LDLᵀ for both phases
             snes.setOptionsPrefix(f"{self.prefix}p{phase}_")
             snes.setType("newtonls")
-            snes.getLineSearch().setType("bt")
+            # the polishes have no usable energy: the definite one (3) roots the slope along
+            # the step, the plain one (2) backtracks on the residual norm
+            snes.getLineSearch().setType("cp" if phase == 3 else "bt")
             snes.setFromOptions()  # user overrides under the prefix apply
             snes.setFunction(self._function, self._b)
             if phase == 1:
@@ -347,20 +357,21 @@ class Equilibrium:
         return self._A
 
     def _phases(self) -> tuple[int, list[int]]:
+        """(reason, [energy-phase iterations, polish iterations])."""
         iters = [0, 0]
         reason = 0
-        for phase in (1, 2):
+        for phase in (1, 3, 2) if self.polish == "definite" else (1, 2):
             snes = self._snes(phase)
             snes.solve(None, self._x)
             reason = snes.getConvergedReason()
-            iters[phase - 1] = snes.getIterationNumber()
+            iters[min(phase, 2) - 1] += snes.getIterationNumber()
             fnorm = snes.getFunctionNorm()
             if phase == 1 and reason < 0 and not (
                 reason == PETSc.SNES.ConvergedReason.DIVERGED_LINE_SEARCH
                 and fnorm < self.polish_atol
             ):
                 break  # a genuine failure: not merely round-off in the energy
-            if phase == 1 and fnorm <= self.atol and reason > 0:
+            if fnorm <= self.atol and reason > 0:
                 break  # otherwise (CONVERGED_ITS, or a stalled line search): polish
         return reason, iters
 
