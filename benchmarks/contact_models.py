@@ -233,37 +233,45 @@ def _common(groups: dict, n_omega: str, variants) -> list[list[dict]]:
     return [[r for r in rs if r["seed"] in seeds] for rs in runs]
 
 
-def _skin_free_rows(groups: dict, n_omega: str) -> list[list]:
+def _skin_free_estimates(groups: dict, n_omega: str) -> list[dict]:
     """Per wide Π bin: μ of the smooth barrier at d̂ = 0.03 on h = 0.07, 0.05, 0.035 (the same
-    seeds), the order the three observe, the d̂ factor μ(0.01)/μ(0.03) on the default mesh
-    (both NΩ pooled, same seeds), and the estimate μ* = μ(h = 0.035) × factor. Its error bar
-    adds in quadrature the finest mesh's standard error, the h error left if the convergence
-    were only first order, |d₂|/(r − 1) with d₂ the last difference and r = 0.05/0.035 (the
-    slowest rate a P1 discretisation of a smooth solution has; the observed orders scatter
-    too much to be used), and the whole d̂ correction (nothing is known below d̂ = 0.01)."""
+    seeds) with standard errors, the order the three observe, the d̂ factor μ(0.01)/μ(0.03)
+    on the default mesh (both NΩ pooled, same seeds), and the estimate μ* = μ(h = 0.035) ×
+    factor (nan where a level is missing). Its error bar adds in quadrature the finest mesh's
+    standard error, the h error left if the convergence were only first order, |d₂|/(r − 1)
+    with d₂ the last difference and r = 0.05/0.035 (an assumed slowest rate: the observed
+    orders scatter too much to be used), and the whole d̂ correction (nothing is known below
+    d̂ = 0.01)."""
     h = np.array([0.07, 0.05, 0.035])
     levels = [runsets.binned(rs, "mu_linear", SKIN_FREE_EDGES)
               for rs in _common(groups, n_omega, SKIN_FREE_LEVELS)]
     pairs = [_common(groups, w, SKIN_FREE_WIDTHS) for w in N_OMEGAS]
     wide = [runsets.binned([r for p in pairs for r in p[i]], "mu_linear", SKIN_FREE_EDGES)
             for i in range(2)]
-    rows = []
+    out = []
     for b, (lo, hi) in enumerate(zip(SKIN_FREE_EDGES[:-1], SKIN_FREE_EDGES[1:], strict=True)):
         mu = np.array([lv[b][0] if lv[b][2] > 1 else np.nan for lv in levels])
         se = np.array([lv[b][1] for lv in levels])
-        order = harness.richardson(mu, h)[1] if np.isfinite(mu).all() else np.nan
         (m3, _, n3), (m1, _, n1) = wide[0][b], wide[1][b]
         factor = m1 / m3 if n3 > 1 and n1 > 1 else np.nan
-        cells = [f"{m:.4f} ± {e:.4f}" if np.isfinite(m) else "—"
-                 for m, e in zip(mu, se, strict=True)]
-        est = "—"
-        if np.isfinite(mu[1:]).all() and np.isfinite(factor):
-            star = mu[2] * factor
-            h_err = abs(mu[1] - mu[2]) / (h[1] / h[2] - 1.0)
-            est = f"{star:.3f} ± {np.sqrt(se[2] ** 2 + h_err ** 2 + (star - mu[2]) ** 2):.3f}"
-        rows.append([f"{lo:g}–{min(hi, TARGET):g}", *cells,
-                     f"{order:.1f}" if np.isfinite(order) else "— (no monotone trend)",
-                     f"{factor:.4f}" if np.isfinite(factor) else "—", est])
+        star = mu[2] * factor
+        h_err = abs(mu[1] - mu[2]) / (h[1] / h[2] - 1.0)
+        out.append({"lo": lo, "hi": min(hi, TARGET), "mu": mu, "se": se,
+                    "order": harness.richardson(mu, h)[1] if np.isfinite(mu).all() else np.nan,
+                    "factor": factor, "star": star,
+                    "err": np.sqrt(se[2] ** 2 + h_err ** 2 + (star - mu[2]) ** 2)})
+    return out
+
+
+def _skin_free_rows(groups: dict, n_omega: str) -> list[list]:
+    rows = []
+    for e in _skin_free_estimates(groups, n_omega):
+        cells = [f"{m:.4f} ± {s:.4f}" if np.isfinite(m) else "—"
+                 for m, s in zip(e["mu"], e["se"], strict=True)]
+        rows.append([f"{e['lo']:g}–{e['hi']:g}", *cells,
+                     f"{e['order']:.1f}" if np.isfinite(e["order"]) else "— (no monotone trend)",
+                     f"{e['factor']:.4f}" if np.isfinite(e["factor"]) else "—",
+                     f"{e['star']:.3f} ± {e['err']:.3f}" if np.isfinite(e["star"]) else "—"])
     return rows
 
 
@@ -304,10 +312,8 @@ def _skin_free_figure(groups: dict, path: Path) -> Path:
             ok = b[:, 2] > 1
             ax.errorbar(mid[ok], b[ok, 0], yerr=b[ok, 1], marker="o", ms=3,
                         label=f"h = {h:g}")
-        est = [(0.5 * (lo + hi), *map(float, r[-1].split(" ± ")))
-               for r, lo, hi in zip(_skin_free_rows(groups, n_omega), SKIN_FREE_EDGES[:-1],
-                                    np.minimum(SKIN_FREE_EDGES[1:], TARGET), strict=True)
-               if r[-1] != "—"]
+        est = [(0.5 * (e["lo"] + e["hi"]), e["star"], e["err"])
+               for e in _skin_free_estimates(groups, n_omega) if np.isfinite(e["star"])]
         if est:
             x, m, e = np.array(est).T
             ax.errorbar(x, m, yerr=e, fmt="s", color="k", capsize=3,

@@ -23,7 +23,7 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
   inertia-corrected step with the root of the directional derivative along it (PETSc's
   critical-point line search), which needs gradients only and still descends where the
   Hessian is indefinite (a stiff barrier near jamming); where its secant meets round-off
-  (‖∇E‖ within a few atol) phase 2 finishes. Whether the point reached is a minimum is then
+  (near atol) phase 2 finishes. Whether the point reached is a minimum is then
   checked by the caller with :meth:`Equilibrium.inertia`.
 
 A solve is accepted only if SNES's converged reason is positive at the absolute residual
@@ -137,7 +137,7 @@ class Equilibrium:
         self.version = 0  # counts the states u has held (every refresh)
         self._snes_of: dict[int, PETSc.SNES] = {}
         self.shifts: list[float] = []
-        self.negative_curvature_seen = 0  # phase-1 Jacobians that needed the inertia fix
+        self.negative_curvature_seen = 0  # Jacobians that needed the inertia fix (phases 1, 3)
         self._last_correction = 0.0
         self._linear_failed = False
         self._phase = 1
@@ -311,7 +311,7 @@ class Equilibrium:
         snes = self._snes_of.get(phase)
         if snes is None:
             snes = PETSc.SNES().create(self.comm)
-            snes.setKSP(self.linear.ksp)  # one LDLᵀ for both phases
+            snes.setKSP(self.linear.ksp)  # one LDLᵀ for every phase
             snes.setOptionsPrefix(f"{self.prefix}p{phase}_")
             snes.setType("newtonls")
             # the polishes have no usable energy: the definite one (3) roots the slope along
