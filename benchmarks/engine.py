@@ -9,6 +9,9 @@ the same load):
   state). The earlier engine runs from a git worktree of that commit.
 * **predictor**: the affine start against the tangent predictor, both with today's engine
   (``--predictor affine`` / ``tangent``), on the same run.
+* **correction**: the inertia correction searched afresh at every Newton iteration (``--correction
+  fresh``) against the last one carried, shrunk, into the next (``carried``), on the same run
+  with node pairs and with the smooth barrier (d̂ = 0.03).
 * **μ certificate**: whether starting μ's strain step from the linear response (today) picks
   the same tangent states as starting it from the affine map (before): both routes, both
   starts, at every state of the predictor run.
@@ -16,7 +19,7 @@ the same load):
 Reported per run: accepted states, rejected steps, Newton iterations (all, per accepted state,
 and per state above Π = 0.5), factorisations, wall time, and the final Π and φ.
 
-    python benchmarks/engine.py [--report-only]
+    python benchmarks/engine.py [--only engine,predictor,correction,...] [--report-only]
 """
 
 from __future__ import annotations
@@ -35,10 +38,16 @@ OUT = harness.OUTPUT / NAME
 BASELINE = "baafa6b"
 COMMAND = ["compress", "--n", "4", "--seed", "1", "--n-omega", "1/133", "--target-pressure",
            "4", "--no-progress"]  # not --quiet: the log counts the rejected steps
+SMOOTH = ["--contact", "smooth-barrier", "--barrier-width", "0.03"]
 PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options), (...))
     "engine": (("baseline", "baseline", []), ("package", "package", [])),
     "predictor": (("affine", "package", ["--predictor", "affine"]),
                   ("tangent", "package", ["--predictor", "tangent"])),
+    "correction": (("fresh", "package", ["--correction", "fresh"]),
+                   ("carried", "package", ["--correction", "carried"])),
+    "correction (smooth barrier)": (
+        ("smooth_fresh", "package", [*SMOOTH, "--correction", "fresh"]),
+        ("smooth_carried", "package", [*SMOOTH, "--correction", "carried"])),
 }
 COLUMNS = ("pressure", "phi", "snes_iterations", "wall_s", "shear_wall_s", "mu_linear",
            "mu_step", "rearrangement")
@@ -110,12 +119,20 @@ def _certificate(path: Path) -> list[dict]:
 
 def run(args) -> None:
     data = harness.read_data(NAME, required=False) or {"runs": {}}
+    only = [c.strip() for c in args.only.split(",") if c.strip()]
+    unknown = sorted(set(only) - set(PAIRS) - {"certificate"})
+    if unknown:
+        raise harness.HarnessError(f"--only: unknown comparisons {unknown}; "
+                                   f"choose from {[*PAIRS, 'certificate']}")
     for comparison, pair in PAIRS.items():
+        if only and comparison not in only:
+            continue
         with ThreadPoolExecutor(2) as pool:  # the two at once: the same load on both
             paths = list(pool.map(lambda spec: _compress(*spec), pair))
         for (name, _, extra), path in zip(pair, paths, strict=True):
             data["runs"][name] = {"comparison": comparison, "options": extra, **_collect(path)}
-    data["certificate"] = _certificate(OUT / "runs" / "tangent")
+    if not only or "certificate" in only:
+        data["certificate"] = _certificate(OUT / "runs" / "tangent")
     harness.write_data(NAME, data)
 
 
@@ -138,7 +155,8 @@ def report(args) -> list[Path]:
               "its / step at Π ≥ 0.5", "wall (s)", "final Π", "final φ"]
     for comparison in PAIRS:
         rows = [_row(n, r) for n, r in data["runs"].items() if r["comparison"] == comparison]
-        lines += [f"### {comparison}", ""] + harness.table(header, rows) + [""]
+        if rows:
+            lines += [f"### {comparison}", ""] + harness.table(header, rows) + [""]
     cert = data.get("certificate", [])
     if cert:
         rows = []
@@ -159,5 +177,10 @@ def report(args) -> list[Path]:
                                  force=args.force)]
 
 
+def options(p) -> None:
+    p.add_argument("--only", default="", help="comma list of comparisons (default: all); "
+                   "the others keep their stored results")
+
+
 if __name__ == "__main__":
-    raise SystemExit(harness.main(__doc__, run, report))
+    raise SystemExit(harness.main(__doc__, run, report, options))

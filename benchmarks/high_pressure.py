@@ -84,9 +84,15 @@ def run(args) -> None:
             "wall_s": r["info"].get("wall_s"),
             "columns": {k: r["columns"][k].tolist() for k in COLUMNS if k in r["columns"]}}
     every = [OUT / "runs" / name for name in data["runs"]]
-    data["distortion"] = _distortion(data, every)
+    # the most distorted cell and the crease are read off the saved states: only runs whose
+    # folders are here can be read, and a stored answer from a run that is not stays
+    present = [p for p in every if (p / "run.json").exists()]
+    worst = max(every, key=lambda p: harness.num(
+        data["runs"][p.name]["columns"]["max_stretch_ratio"][-1]))
+    if worst in present or not data.get("distortion"):
+        data["distortion"] = _distortion(data, present)
     harness.write_data(NAME, data)
-    _crease_figure(data, every)
+    _crease_figure(data, present)
 
 
 def _first_crease(run: dict) -> tuple[float, float, float] | None:

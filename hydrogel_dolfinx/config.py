@@ -36,6 +36,7 @@ __all__ = ["CONTACT_MODELS", "RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig",
 CONTACT_MODELS = ("node-pair", "barrier", "smooth-barrier")
 BARRIER_MODELS = ("barrier", "smooth-barrier")  # the point–edge barriers (contact.barrier*)
 POLISH_MODES = ("plain", "definite")  # solver.minimiser: the phase after the energy goes blind
+CORRECTION_MODES = ("fresh", "carried")  # solver.minimiser: the inertia correction's start
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
@@ -132,6 +133,11 @@ class PackingConfig:
         "correction, residual line search; converges to saddles too) or definite (the "
         "inertia-corrected step, critical-point line search from gradients alone)",
         kind="str", choices=POLISH_MODES)
+    correction: str = parameter(
+        "fresh", "inertia correction of an indefinite Newton step: fresh (the Hessian itself "
+        "factorised first at every iteration) or carried (the last iteration's shift, shrunk "
+        "by √10, tried first: one factorisation per iteration while it suffices)",
+        kind="str", choices=CORRECTION_MODES)
     # core–shell particles: these particles get a concentric core of dry radius
     # core_radius × their own, made of NΩ = core_n_omega (same χ); the rest is the shell
     core_particles: tuple[int, ...] = parameter(
@@ -224,6 +230,9 @@ class PackingConfig:
         if self.polish not in POLISH_MODES:
             raise ParameterError("polish", f"polish must be one of {list(POLISH_MODES)}, "
                                  f"got {self.polish!r}")
+        if self.correction not in CORRECTION_MODES:
+            raise ParameterError("correction", "correction must be one of "
+                                 f"{list(CORRECTION_MODES)}, got {self.correction!r}")
         if self.barrier_contact:
             self._validate_barrier()
             return

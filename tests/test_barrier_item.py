@@ -202,8 +202,17 @@ def test_state_analysis_works_on_a_barrier_state(barrier_run):
     model = PackingModel.from_run(barrier_run[0], comm=MPI.COMM_SELF)
     a = analyse_state(model, 1e-4)
     s = summary(a)
-    # the facet network joins particles in contact, and the identities hold as for node pairs
-    assert len(a.facets) > 0 and {f.particles for f in a.facets} <= model.contact.contacts()
+    # the partner rule reaches d̂ + the longest edge (a node facing a surface within d̂ has a
+    # node of it that close), so a facet joins particles within that reach — not always in
+    # contact: on some machines' round-off two particles of this state stand 2.7 d̂ apart
+    # and share a facet — and every contact of this squeezed state (gaps ≈ 0.8 d̂, long
+    # sides) is a facet; the identities hold as for node pairs
+    facet_pairs = {f.particles for f in a.facets}
+    pairs, _ = model.contact.partner_graph()
+    owner = model.contact.owner
+    near = {tuple(sorted((int(owner[i]), int(owner[j])))) for i, j in pairs
+            if owner[i] != owner[j]}
+    assert model.contact.contacts() <= facet_pairs <= near
     assert s["pressure_particles"] == pytest.approx(s["pressure"], rel=1e-10)
     assert a.delaunay["mean_area"] == pytest.approx(1.0, abs=1e-9)
 
@@ -214,7 +223,8 @@ def test_bad_barrier_input_names_the_parameter():
                          ({"barrier_width": 0.3}, "barrier_width"),
                          ({"barrier_pressure": 0.0}, "barrier_pressure"),
                          ({"degree": 2}, "degree"), ({"contact": "glue"}, "contact"),
-                         ({"polish": "hard"}, "polish")]:
+                         ({"polish": "hard"}, "polish"),
+                         ({"correction": "lazy"}, "correction")]:
         with pytest.raises(ParameterError) as err:
             dataclasses.replace(CONFIG, **kwargs)
         assert err.value.parameter == name

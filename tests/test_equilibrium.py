@@ -103,6 +103,28 @@ def test_either_polish_finishes_at_the_same_free_swelling(polish):
         Equilibrium(u, _energy(u, n_omega), polish="hard")
 
 
+def test_a_carried_correction_reaches_the_same_swelling_with_fewer_searches():
+    # swelling from the nearly dry (singular) state crosses indefinite Hessians for many
+    # iterations: fresh searches a shift at each of them; carried reuses the shrunk last one
+    # and searches only where that no longer suffices — same minimum, to the solver's
+    # tolerance (mean J to 1e-6 relative, as the free-swelling test)
+    comm = MPI.COMM_WORLD
+    n_omega = 1 / 20
+    j0 = free_swelling_ratio(n_omega)
+    searches = {}
+    for correction in ("fresh", "carried"):
+        u, _ = _swelling_disk(comm, n_omega)
+        eq = Equilibrium(u, _energy(u, n_omega), items=[JacobianDomain(u)],
+                         correction=correction)
+        result = eq.solve()
+        assert result.converged and eq.inertia(shift=1e-8)[0] == 0
+        assert abs(StateProbe(u, n_omega, 0.0, j0).measurement().mean_J - j0) < 1e-6 * j0
+        searches[correction] = result.negative_curvature
+    assert searches["fresh"] >= 3 and 1 <= searches["carried"] < searches["fresh"]
+    with pytest.raises(ValueError, match="correction"):
+        Equilibrium(u, _energy(u, n_omega), correction="lazy")
+
+
 def _taylor_remainders(f0, f1, h_values):
     return np.array([np.linalg.norm(np.atleast_1d(f1(h) - f0(h))) for h in h_values])
 

@@ -11,7 +11,12 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
   against frictionless facets) are not slowed down: the local rate stays quadratic.
 * **Inertia control.** If the factorisation ``LDLᵀ`` shows negative pivots, the shift grows
   just enough to make the matrix positive definite (:func:`~.linalg.definite_shift`), so
-  every step of the energy phase descends.
+  every step of the energy phase descends. ``correction="fresh"`` factorises the Hessian
+  itself first at every iteration (two or more factorisations where it is indefinite);
+  ``"carried"`` first adds the last iteration's correction shrunk by √10, so that an
+  indefinite stretch of iterations (near jamming, most of them) costs about one
+  factorisation each while the correction still suffices, and the correction fades within a
+  few iterations once the Hessian is definite again.
 * **Steps the items accept.** Before the line search the step is shortened to the smallest
   ``max_step`` of the items (the J > 1 domain: fraction to the boundary; contact: no pair may
   close by more than half); a trial state that an item finds inadmissible has energy +∞.
@@ -100,12 +105,15 @@ class Equilibrium:
                  bcs: Sequence[fem.DirichletBC] = (), items: Sequence[EnergyItem] = (),
                  atol: float = 1e-9, polish_atol: float = 1e-5, shift_factor: float = 1.0,
                  shift_reference: float = 1.0, max_it: int = 100, prefix: str = "hydrogel_",
-                 polish: str = "plain", monitor=None):
+                 polish: str = "plain", correction: str = "fresh", monitor=None):
         if atol <= 0:
             raise ValueError(f"atol must be > 0, got {atol}")
         if polish not in ("plain", "definite"):
             raise ValueError(f"polish must be 'plain' or 'definite', got {polish!r}")
+        if correction not in ("fresh", "carried"):
+            raise ValueError(f"correction must be 'fresh' or 'carried', got {correction!r}")
         self.polish = polish
+        self.correction = correction
         self.u = u
         self.bcs = list(bcs)
         self.items = list(items)
@@ -246,8 +254,11 @@ class Equilibrium:
         # the floor lifts the numerically zero rigid modes (rattlers, global translation),
         # so that round-off in them is not taken for negative curvature
         shift = max(shift, linalg.ZERO_MODE_SHIFT)
-        self.add_mass_shift(A, shift)
-        self.shifts.append(shift)
+        carried = self.correction == "carried" and self._phase != 2
+        # the last correction, shrunk, tried first (module docstring)
+        kept = self._last_correction / np.sqrt(10.0) if carried else 0.0
+        self.add_mass_shift(A, shift + kept)
+        self.shifts.append(shift + kept)
         # factorise here, so that a failed factorisation ends the solve cleanly (SNES's own
         # solve reuses this factor); phase 1 also makes the matrix definite
         try:
@@ -259,12 +270,18 @@ class Equilibrium:
             return
         if self.linear.inertia()[0] > 0:
             self.negative_curvature_seen += 1
-            extra = linalg.definite_shift(self.linear, A, self.mass, self._last_correction)
+            # the search starts near the last correction: its first trial is that
+            # correction /√10 (fresh) or, added to the shrunk one, the whole of it (carried)
+            hint = 10.0 * kept if carried else self._last_correction
+            extra = linalg.definite_shift(self.linear, A, self.mass, hint)
             if extra is None:
                 self._linear_failed = True
                 return
-            self._last_correction = extra
-            shift += extra
+            self._last_correction = kept + extra
+            shift += kept + extra
+        elif carried:
+            self._last_correction = kept
+            shift += kept
         self.last_inertia = self.linear.inertia()
         self.shifts[-1] = shift
 
