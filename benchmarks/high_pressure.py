@@ -89,7 +89,7 @@ def run(args) -> None:
     present = [p for p in every if (p / "run.json").exists()]
     worst = max(every, key=lambda p: harness.num(
         data["runs"][p.name]["columns"]["max_stretch_ratio"][-1]))
-    if worst in present or not data.get("distortion"):
+    if present and (worst in present or not data.get("distortion")):
         data["distortion"] = _distortion(data, present)
     harness.write_data(NAME, data)
     _crease_figure(data, present)
