@@ -116,7 +116,7 @@ def measure_state(path: Path, state: Path) -> dict:
     a = analyse_state(model, EPS)
     k = a.kinematics
     fit = a.both_junctions
-    rc = model.contact.partner_graph()[1]
+    rc = model.contact.facet_partners()[1]
     strain_E = a.dbox / a.box
     slips = {
         "normal": k["omega"],

@@ -77,6 +77,7 @@ BENCHMARKS = (
     Benchmark("high_pressure", "High pressure with the barrier contacts", ("high_pressure.md",),
               ("crease.png", "distortion.png")),
     Benchmark("fixed_barrier", "Barrier μ at fixed states: d̂ and h", ("fixed_barrier.md",)),
+    Benchmark("facet_partners", "The barrier's facet partner rule", ("facet_partners.md",)),
     Benchmark("contact_friction", "Friction of the discretised contact laws",
               ("contact_friction.md",), ("contact_friction.png",)),
     Benchmark("paper_definitions", "The paper's slip, facet strain and centroid strain, "

@@ -222,6 +222,14 @@ def test_periodic_pairs_and_energy_match_oracle(seed):
     assert {(0, 0), (0, -1), (-1, 0), (-1, -1)} <= {tuple(-abs(np.array(t))) for t in image}
     assert {(0, 1), (0, 2), (0, 3), (0, 5)} <= pb.contacts()
     assert not pb.intersecting()
+    # facet partner: per vertex the owner of the nearest edge of another particle within dhat
+    partner = np.full(len(x), -1)
+    best = np.full(len(x), np.inf)
+    for v, e, d, _ in found:
+        if owner[pb.edges[e, 0]] != owner[v] and d < best[v]:
+            best[v], partner[v] = d, owner[pb.edges[e, 0]]
+    assert np.count_nonzero(partner >= 0) > 20
+    np.testing.assert_array_equal(pb.nearest_partner(), partner)
 
 
 def test_self_pairs_of_a_folded_slab_match_oracle():
@@ -234,6 +242,7 @@ def test_self_pairs_of_a_folded_slab_match_oracle():
     assert len(found) > 40
     assert_matches_oracle(pb, found, x, rest, rings, box, dhat)
     assert pb.self_contacts() == len(found) and pb.contacts() == set()
+    assert np.all(pb.nearest_partner() == -1)  # a fold is no facet
 
 
 def two_circles(offset, box, gap=0.04, n=40):

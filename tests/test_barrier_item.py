@@ -196,23 +196,40 @@ def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
     assert rows[-1]["skin_fraction"] < 0.1
 
 
+def test_facet_partners_only_between_particles_that_touch(config):
+    # the node rule's cut-off d̂ + the longest edge reaches particles that do not touch yet
+    model = PackingModel(config, MPI.COMM_SELF)
+    contact = model.contact
+    c = model.packing.centers[model.particle_of_dof]
+    x0, box0 = model.positions(), model.box.copy()
+    for s in 0.999 ** np.arange(1, 3000):
+        model.set_state((x0 + (s - 1.0) * c - model.X).ravel(), s * box0)
+        if np.any(contact.reach_partners()[0] >= 0):
+            break
+    assert contact.contacts() == set()
+    assert np.all(contact.facet_partners()[0] == -1)
+    _squeezed(model, 0.5 * config.barrier_width)
+    partner, reach = contact.facet_partners()
+    assert reach == contact.reach_partners()[1]
+    has = partner >= 0
+    assert has.sum() > 10
+    touching = contact.contacts()
+    pairs = np.sort(np.c_[contact.owner[has], partner[has]], axis=1)
+    assert {(int(k), int(m)) for k, m in pairs} <= touching
+    model.close()
+
+
 def test_state_analysis_works_on_a_barrier_state(barrier_run):
     from hydrogel_dolfinx.analysis.state import analyse_state, summary
 
     model = PackingModel.from_run(barrier_run[0], comm=MPI.COMM_SELF)
     a = analyse_state(model, 1e-4)
     s = summary(a)
-    # the partner rule reaches d̂ + the longest edge (a node facing a surface within d̂ has a
-    # node of it that close), so a facet joins particles within that reach — not always in
-    # contact: on some machines' round-off two particles of this state stand 2.7 d̂ apart
-    # and share a facet — and every contact of this squeezed state (gaps ≈ 0.8 d̂, long
-    # sides) is a facet; the identities hold as for node pairs
+    # a node's partner is the particle of its nearest edge of another particle within d̂, so
+    # a facet joins particles in contact; every contact of this squeezed state (gaps ≈ 0.8 d̂,
+    # long sides) is a facet; the identities hold as for node pairs
     facet_pairs = {f.particles for f in a.facets}
-    pairs, _ = model.contact.partner_graph()
-    owner = model.contact.owner
-    near = {tuple(sorted((int(owner[i]), int(owner[j])))) for i, j in pairs
-            if owner[i] != owner[j]}
-    assert model.contact.contacts() <= facet_pairs <= near
+    assert facet_pairs == model.contact.contacts()
     assert s["pressure_particles"] == pytest.approx(s["pressure"], rel=1e-10)
     assert a.delaunay["mean_area"] == pytest.approx(1.0, abs=1e-9)
 

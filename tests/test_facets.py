@@ -76,7 +76,8 @@ def lattice(kind, nx, ny, phase=0.0, rho=RHO, swap=False, offset=(0.3, 0.45)):
 
 def network(x, owner, box, **kw):
     nl = neighbors.allocate(x, owner, box, RC, 0.5 * RC)
-    return facet_network(x, owner, surface_rings(x, owner), nl.pairs, box, RC, **kw)
+    partner = contact_partner(x, owner, nl.pairs, box, RC)
+    return facet_network(x, owner, surface_rings(x, owner), partner, box, RC, **kw)
 
 
 def angle_error(theta, targets_deg):

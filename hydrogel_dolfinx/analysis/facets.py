@@ -6,11 +6,13 @@ boundary order (:func:`hydrogel_dolfinx.contact.surface.surface_rings`). A parti
 never wrapped apart, but different particles may sit in different periodic images, so every
 separation *between* particles goes through the minimum image ``mi`` of the rectangular cell.
 
-Contact partner of node ``i``: the particle of the nearest node of another particle if that
-distance is ``< rc``, else ``-1``. On the ring of particle ``k`` a maximal cyclic run of nodes
-with the same partner ``l >= 0`` is ``k``'s side of a *facet* ``(k, l)``; it is matched with the
-run of ``l`` facing it. Facets are the edges, and the places where three (or, in a square
-lattice, four) particles meet are the vertices, of the polygonal facet network.
+Contact partner of node ``i`` (:func:`contact_partner`): the particle of the nearest node of
+another particle if that distance is ``< rc``, else ``-1`` (the barrier contacts use ``rc`` =
+dhat + the longest edge and keep only particles that touch). On the ring of particle ``k`` a
+maximal cyclic run of nodes with the same partner ``l >= 0`` is ``k``'s side of a *facet*
+``(k, l)``; it is matched with the run of ``l`` facing it. Facets are the edges, and the
+places where three (or, in a square lattice, four) particles meet are the vertices, of the
+polygonal facet network.
 
 Facet geometry. Walking ccw around ``k`` the run goes ``r_0 .. r_m``; ``l``'s facing run goes
 the other way round, ``s_0 .. s_n`` with ``s_n`` opposite ``r_0``. With ``l``'s nodes brought
@@ -160,13 +162,15 @@ def facet_network(
     x: ArrayLike,
     owner: ArrayLike,
     rings: list[NDArray[np.int64]],
-    pairs: ArrayLike,
+    partner: ArrayLike,
     box: ArrayLike,
     rc: float,
     min_nodes: int = 2,
     junction_gap: int = 3,
 ) -> list[Facet]:
-    """Facets of the packing (see module docstring), ordered by ``(k, l)``.
+    """Facets of the packing (see module docstring), ordered by ``(k, l)``, from the contact
+    partner of every node (``partner (N,)``, e.g. :func:`contact_partner`; a contact model
+    may use its own rule, such as the barrier's nearest edge within dhat).
 
     Runs shorter than ``min_nodes`` are ignored (isolated near-contacts at corners). Runs of
     ``k`` facing ``l`` and of ``l`` facing ``k`` are paired by minimum-image distance of their
@@ -176,7 +180,9 @@ def facet_network(
     """
     x = np.asarray(x, dtype=np.float64)
     box = validate_box(box)
-    partner = contact_partner(x, owner, pairs, box, rc)
+    partner = np.asarray(partner, dtype=np.int64).reshape(-1)
+    if partner.shape != (x.shape[0],):
+        raise ValueError(f"partner: one entry per node ({x.shape[0]}), got {partner.shape}")
     runs = _side_runs(partner, rings, int(min_nodes), int(junction_gap))
     facets: list[Facet] = []
     for k, j in sorted(key for key in runs if key[0] < key[1]):  # j: the docstring's l

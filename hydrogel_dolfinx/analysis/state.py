@@ -296,8 +296,8 @@ def analyse_state(model, eps: float = 1e-4, increment: np.ndarray | None = None
     c = particle_centroids(model)
     display_shift = -np.floor(c / box) * box
 
-    pairs, cutoff = model.contact.partner_graph()
-    facets = facet_network(x, surface.owner, surface.rings, pairs, box, cutoff)
+    partner, reach = model.contact.facet_partners()
+    facets = facet_network(x, surface.owner, surface.rings, partner, box, reach)
     counts = facet_counts(facets, n)
 
     # per-cell integrals of the unsheared state; DG0 dof q ↔ cell, owned dofs first
@@ -321,7 +321,7 @@ def analyse_state(model, eps: float = 1e-4, increment: np.ndarray | None = None
     du = surface.gather(du_full.reshape(-1, 2)[surface.blocks])
     dc = centroid_increments(model, du_full)
     kin = facet_kinematics(facets, x, du, c, dc, box, dbox)
-    kin["eps_L_vertex"] = vertex_stretch(facets, du, box, dbox, cutoff)
+    kin["eps_L_vertex"] = vertex_stretch(facets, du, box, dbox, reach)
     tri, img = periodic_delaunay(c, box)
     strain = delaunay_strain(c, dc, box, eps, tri, img, dbox)
     fields = local_fields(model, du_full, eps, counts)

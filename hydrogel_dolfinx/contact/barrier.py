@@ -577,6 +577,21 @@ class PeriodicBarrier:
         pairs = np.sort(np.c_[ko, lo][cross], axis=1)
         return {(int(a), int(b)) for a, b in pairs}
 
+    def nearest_partner(self) -> NDArray[np.int64]:
+        """Per original vertex the owner of the nearest edge of *another* particle among the
+        active pairs (``d < dhat``), else -1: the facet partner rule on the contact itself."""
+        act = self._active()
+        v, d = self._cv[act], self._dist[act]
+        other = self.owner[self.edges[self._origin[self._ce[act]], 0]]
+        keep = self.owner[v] != other
+        v, d, other = v[keep], d[keep], other[keep]
+        partner = np.full(self.n, -1, dtype=np.int64)
+        order = np.lexsort((d, v))  # per vertex nearest first; ties keep candidate order
+        first = np.ones(order.size, dtype=bool)
+        first[1:] = v[order[1:]] != v[order[:-1]]
+        partner[v[order[first]]] = other[order[first]]
+        return partner
+
     def self_contacts(self) -> int:
         """Number of active same-particle, same-image pairs (folds of a surface)."""
         act = self._active()

@@ -31,6 +31,7 @@ from dolfinx import fem
 from petsc4py import PETSc
 
 from hydrogel_dolfinx import neighbors
+from hydrogel_dolfinx.analysis.facets import contact_partner
 from hydrogel_dolfinx.contact.barrier import BarrierLaw, PeriodicBarrier
 from hydrogel_dolfinx.contact.smooth_barrier import SmoothPeriodicBarrier
 from hydrogel_dolfinx.contact.surface import Surface
@@ -158,14 +159,31 @@ class BarrierItem:
     def min_distance(self) -> float:
         return self.kernel.min_distance()
 
-    def partner_graph(self) -> tuple[np.ndarray, float]:
-        """Node pairs for the facet partner rule, with its cut-off dhat + the longest current
-        surface edge: a node facing a surface within dhat has a node of it that close."""
+    def reach_partners(self) -> tuple[np.ndarray, float]:
+        """The node-pair partner rule with the cut-off dhat + the longest current surface edge
+        (a node facing a surface within dhat has a node of it that close): per surface node
+        the particle of its nearest node of another particle within the cut-off (-1 if
+        none), and the cut-off. Particles up to one edge beyond dhat apart pass it."""
         x, rings = self.x, self.surface.rings
         longest = max(float(np.max(np.linalg.norm(x[r] - x[np.roll(r, -1)], axis=1)))
                       for r in rings)
         cutoff = self.kernel.reach + longest
-        return neighbors.allocate(x, self.owner, self.box, cutoff, 0.0).pairs, cutoff
+        pairs = neighbors.allocate(x, self.owner, self.box, cutoff, 0.0).pairs
+        return contact_partner(x, self.owner, pairs, self.box, cutoff), cutoff
+
+    def facet_partners(self) -> tuple[np.ndarray, float]:
+        """:meth:`reach_partners` kept only where the two particles touch (a vertex–edge gap
+        below dhat somewhere): a facet joins particles in contact, and its nodes and ends are
+        those of the reach rule (the junction vertices are matched within 1.5 × the cut-off;
+        ends of runs cut at dhat itself lie too far from their junction for that)."""
+        partner, cutoff = self.reach_partners()
+        touching = np.zeros((len(self.surface.rings),) * 2, dtype=bool)
+        for k, m in self.contacts():
+            touching[k, m] = touching[m, k] = True
+        has = partner >= 0
+        keep = np.zeros_like(has)
+        keep[has] = touching[self.owner[has], partner[has]]
+        return np.where(keep, partner, -1), cutoff
 
     def stress(self) -> np.ndarray:
         """Σ y ⊗ ∂E/∂y over the contact vertices (the virial of the barrier forces)."""

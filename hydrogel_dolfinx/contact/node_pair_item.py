@@ -16,6 +16,7 @@ from dolfinx import fem
 from petsc4py import PETSc
 
 from hydrogel_dolfinx import neighbors
+from hydrogel_dolfinx.analysis.facets import contact_partner
 from hydrogel_dolfinx.contact import node_pair as contact
 from hydrogel_dolfinx.contact import overlap
 from hydrogel_dolfinx.contact.node_pair import ContactLaw
@@ -153,9 +154,11 @@ class ContactItem:
             return np.inf
         return float(contact.pair_distances(self.x, pairs, self.box).min())
 
-    def partner_graph(self) -> tuple[np.ndarray, float]:
-        """Candidate node pairs and the cut-off of the facet partner rule (the law's rc)."""
-        return self.nlist.pairs, self.law.rc
+    def facet_partners(self) -> tuple[np.ndarray, float]:
+        """Per surface node the particle of its nearest node of another particle closer than
+        the law's rc (-1 if none), and rc as the pairing reach of facing runs."""
+        partner = contact_partner(self.x, self.owner, self.nlist.pairs, self.box, self.law.rc)
+        return partner, self.law.rc
 
     def stress(self) -> np.ndarray:
         """Σ_pairs φ'(r) r r̂ ⊗ r̂ (the virial of the pair forces, an energy): divided by an
