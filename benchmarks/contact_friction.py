@@ -164,7 +164,7 @@ def report(args) -> list[Path]:
     lines = [f"Flat-on-flat slide at a fixed gap (NΩ = 1/133, J0 = {data['j0']:.4f}; B "
              f"{LENGTH:g} long); the friction is max |F_t| / mean F_n over a slide of two node "
              f"spacings. Machine "
-             f"{harness.machine_line(data['machine'])}.", ""]
+             f"{harness.machines_line(data)}.", ""]
     rows = []
     for c in cases:
         if c["registry"] != "commensurate":

@@ -381,7 +381,7 @@ def report(args) -> list[Path]:
     seeds = sorted({r["seed"] for r in data["runs"].values()})
     lines = [f"N = {N_SIDE**2}, seeds {', '.join(map(str, seeds))}, compressed to Π = "
              f"{TARGET:g} NkT with μ at every state; machine "
-             f"{harness.machine_line(data['machine'])}.", "",
+             f"{harness.machines_line(data)}.", "",
              "### Per variant", ""]
     lines += harness.table(["variant", "NΩ", "reached Π = 10", "skin fraction at Π = 10",
                             "φ at Π = 10", "Π/Π_mono − 1 (Π ≥ 0.5): mean (most negative)",

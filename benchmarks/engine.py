@@ -150,7 +150,7 @@ def report(args) -> list[Path]:
     data = harness.read_data(NAME)
     lines = [f"N = 16, NΩ = 1/133, seed 1, default mesh, to Π = 4 NkT with μ at every state; "
              f"each pair run at the same time, one per core; machine "
-             f"{harness.machine_line(data['machine'])}.", ""]
+             f"{harness.machines_line(data)}.", ""]
     header = ["run", "status", "states", "rejected steps", "Newton its", "its / step",
               "its / step at Π ≥ 0.5", "wall (s)", "final Π", "final φ"]
     for comparison in PAIRS:

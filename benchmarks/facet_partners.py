@@ -150,7 +150,7 @@ def report(args) -> list[Path]:
                              *(_paired(sel, rule, k) for k in ("slip_A", "strain_B_vertex",
                                                                "delaunay_std"))])
     failed = sorted(k for k, s in data["states"].items() if not _complete(s))
-    lines = [f"{data['source']}; machine {harness.machine_line(data['machine'])}. 16 "
+    lines = [f"{data['source']}; machine {harness.machines_line(data)}. 16 "
              "particles, NΩ = 1/133 and 1/20, seeds 1–2, d̂ = 0.03, default mesh; snapshots "
              "at φ ≈ 1.5, 1.9, 2.1; one shear step ε = 1e-4 per state. Each rule against the "
              "reach rule on the same states (mean ± s.e. of the difference, and its largest "

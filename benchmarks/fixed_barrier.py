@@ -131,7 +131,7 @@ def report(args) -> list[Path]:
     lines = [f"Each source is a tangent d̂ = {SOURCE_DHAT:g} state of `contact_models.py` "
              f"(N = 16, default mesh), carried to each variant and re-equilibrated at its Π "
              f"(to {harness.PRESSURE_TOL:g}); {len(states)} states; machine "
-             f"{harness.machine_line(data['machine'])}. Means ± s.e. over the tangent states "
+             f"{harness.machines_line(data)}. Means ± s.e. over the tangent states "
              f"(count in brackets); the relative μ difference is against the same state's "
              f"d̂ = {SOURCE_DHAT:g}, h = 0.07 variant.", ""]
     rows = []

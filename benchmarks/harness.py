@@ -80,6 +80,14 @@ def machine_line(m: dict) -> str:
     return f"{m['node']}, {m['cpu']}, {m['cores']} cores, Python {m['python']}"
 
 
+def machines_line(data: dict) -> str:
+    """The machine of a data file's last measurement, and those of its earlier ones (a file
+    merged over sessions holds rows measured on each)."""
+    line = machine_line(data["machine"])
+    earlier = [machine_line(m) for m in data.get("earlier_machines", [])]
+    return f"{line} (earlier rows: {'; '.join(earlier)})" if earlier else line
+
+
 # -- raw data --------------------------------------------------------------------------------
 def _clean(value):
     """NaN/inf → null and numpy scalars → Python: the files stay strict JSON."""
@@ -112,10 +120,15 @@ def read_data(name: str, required: bool = True) -> dict | None:
 
 def write_data(name: str, data: dict, source: str | None = None) -> Path:
     """Store the raw results (merged by the caller), stamped with this machine and date:
-    the file says where its last measurement was made."""
+    the file says where its last measurement was made, and keeps the machines of the
+    earlier ones (``earlier_machines``)."""
+    now = machine()
+    earlier = [m for m in [*data.get("earlier_machines", []), data.get("machine")]
+               if m is not None and m != now]
     data = {"benchmark": name, **data,
             "source": source or f"measured by benchmarks/{name}.py, {time.strftime('%Y-%m-%d')}",
-            "machine": machine()}
+            "machine": now,
+            "earlier_machines": [m for i, m in enumerate(earlier) if m not in earlier[:i]]}
     DATA.mkdir(parents=True, exist_ok=True)
     path = data_path(name)
     tmp = path.with_suffix(".tmp")

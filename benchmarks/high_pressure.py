@@ -225,7 +225,7 @@ def report(args) -> list[Path]:
                      f"{harness.num(r['wall_s']):.0f}"])
     lines = [f"Barrier contact laws (plain point–edge and smooth, d̂ = {DHAT:g}), default mesh, "
              f"to Π = {TARGET:g} NkT without μ; machine "
-             f"{harness.machine_line(data['machine'])}. The neo-Hookean crease forms near "
+             f"{harness.machines_line(data)}. The neo-Hookean crease forms near "
              f"λ₁/λ₂ ≈ {CREASE_RATIO:g}.", "",
              "### Per law, size and NΩ", ""]
     lines += harness.table(["law", "N", "NΩ", f"reached Π = {TARGET:g}",

@@ -86,7 +86,7 @@ def report(args) -> list[Path]:
                      f"{t['definite_not_tangent']} ({100 * share:.1f} %)",
                      f"{100 * t['mu_s'] / t['run_s']:.1f} %"])
     lines = [f"From `benchmarks/data/{SOURCE}.json` (measured {data['source'].rsplit(', ', 1)[-1]}"
-             f", machine {harness.machine_line(data['machine'])}): every state with μ by both "
+             f", machine {harness.machines_line(data)}): every state with μ by both "
              "routes.", "",
              *harness.table(["contact law", "runs", "states with μ", "Hessian positive "
                              "definite", "tangent by the strain step",

@@ -290,7 +290,7 @@ def report(args) -> list[Path]:
     states = data["states"].values()
     lines = [f"{len(states)} states of {', '.join(sorted({str(s['n_particles']) for s in states}))}"
              f"-particle packings (coarse mesh), one shear step ε = {EPS:g} each; machine "
-             f"{harness.machine_line(data['machine'])}.", "",
+             f"{harness.machines_line(data)}.", "",
              "### Slip amplitude A and facet-strain amplitude B, pooled per NΩ "
              "(tangent states, facets with junctions at both ends)", ""]
     header = ["NΩ", "states", *(f"A: {n}" for n in SLIPS),

@@ -219,7 +219,7 @@ def report(args) -> list[Path]:
     seeds = sorted({r["seed"] for r in data["runs"].values()})
     lines = [f"N = {N_SIDE**2}, seeds {', '.join(map(str, seeds))}, uniform P1 mesh, "
              f"compressed to Π = {TARGET:g} NkT with μ at every state; machine "
-             f"{harness.machine_line(data['machine'])}.", ""]
+             f"{harness.machines_line(data)}.", ""]
     if data.get("refused"):
         lines += ["### Settings the package refuses", "",
                   *harness.table(["variant, NΩ", "error"],

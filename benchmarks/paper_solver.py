@@ -163,7 +163,7 @@ def report(args) -> list[Path]:
     budget = next(iter(data["states"].values()))["budget_s"]
     lines = [f"36 particles, NΩ = 1/20, seed 1, coarse mesh; shear step ε = {EPS:g}; gradient "
              f"descent budget {budget:g} s per state; machine "
-             f"{harness.machine_line(data['machine'])}. ‖∇E‖₂ in NkT × dry length; Newton's "
+             f"{harness.machines_line(data)}. ‖∇E‖₂ in NkT × dry length; Newton's "
              "row is the converged reference (its μ, A, B are the package's).", "",
              *harness.table(header, rows), ""]
     figure = _figure(data)
