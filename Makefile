@@ -31,8 +31,9 @@ demo: venv
 
 test: test-serial test-parallel
 
+# --durations: the slowest tests of every serial run, so the suite's time budget stays visible
 test-serial: venv
-	$(PY) -m pytest -q -p no:randomly
+	$(PY) -m pytest -q -p no:randomly --durations=8
 
 test-parallel: venv
 	$(MPIEXEC) -n $(NP) $(PY) -m pytest -q -m "parallel and not slow" -p no:cacheprovider \

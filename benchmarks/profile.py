@@ -10,10 +10,15 @@ covers is Python and PETSc overhead between them. Timers nest (the contact's ene
 inside a line-search energy): the table gives each part's own time, its children's removed.
 
     python benchmarks/profile.py [--n 6] [--target-pressure 2] [--variant NAME]
+    mpiexec -n 2 python benchmarks/profile.py --variant NAME --compare-with SERIAL_NAME
     python benchmarks/profile.py --report-only
 
 Each variant (the engine as it is at the time of measuring, named by ``--variant``) is kept
 in ``benchmarks/data/profile.json``, so a later engine is compared with an earlier one.
+Under MPI every rank times its own parts; the report gives the slowest rank's time per part
+and, against a one-rank variant of the same engine and machine (``--compare-with``), each
+part's time per Newton iteration on both: the parts that do not shrink on two ranks (the
+contact kernel runs on the gathered surface of every rank) bound the speed-up.
 """
 
 # isort: off
@@ -50,6 +55,7 @@ PARTS = [  # (label, module, qualified attribute)
     ("files (checkpoint, table)", "hydrogel_dolfinx.storage.rundir", "RunDirectory.save"),
     ("rigid-disk stage", "hydrogel_dolfinx.protocols.compression", "jam_disks"),
 ]
+ONCE = "rigid-disk stage"
 
 
 class Timers:
@@ -107,6 +113,11 @@ def run(args) -> None:
     from hydrogel_dolfinx.config import PackingConfig
     from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
 
+    comm = MPI.COMM_WORLD
+    data = harness.read_data(NAME, required=False) or {"variants": {}}
+    if args.compare_with and args.compare_with not in data["variants"]:
+        raise harness.HarnessError(f"--compare-with {args.compare_with!r}: no such variant in "
+                                   f"{harness.relative(harness.data_path(NAME))}")
     PETSc.Log.begin()
     timers = Timers()
     _install(timers)
@@ -114,19 +125,63 @@ def run(args) -> None:
     config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133)
     t0 = time.perf_counter()
     rows = compress(config, CompressionControl(target_pressure=args.target_pressure),
-                    out, comm=MPI.COMM_WORLD, progress=False,
-                    resume=(out / "run.json").exists())
-    wall = time.perf_counter() - t0
-    data = harness.read_data(NAME, required=False) or {"variants": {}}
+                    out, comm=comm, progress=False, resume=(out / "run.json").exists())
+    wall = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
+    ranks = comm.gather({"own": dict(timers.own), "total": dict(timers.total),
+                         "calls": dict(timers.calls), "petsc": _petsc_events()})
+    if comm.rank != 0:
+        return
+    slowest = {label: max(r["own"].get(label, 0.0) for r in ranks) for label in timers.own}
     data["variants"][args.variant] = {
         "n": args.n, "target_pressure": args.target_pressure, "wall_s": wall,
         "states": len(rows), "newton_iterations": int(sum(r["snes_iterations"] for r in rows)),
-        "own": dict(timers.own), "total": dict(timers.total), "calls": dict(timers.calls),
-        "petsc": _petsc_events(), "machine": harness.machine()}
+        "ranks": comm.size, "compare_with": args.compare_with or None,
+        # one rank: its own times; several: the slowest rank's per part, and every rank's
+        "own": slowest, "total": ranks[0]["total"], "calls": ranks[0]["calls"],
+        "petsc": ranks[0]["petsc"], "per_rank": ranks if comm.size > 1 else None,
+        "machine": harness.machine()}
     harness.write_data(NAME, data)
 
 
+def _per_iteration(v: dict) -> dict:
+    """Own time per Newton iteration of every part (the slowest rank's), and the rest; the
+    rigid-disk stage, done once before any Newton iteration, is left out."""
+    its = max(v["newton_iterations"], 1)
+    out = {label: v["own"].get(label, 0.0) / its for label, _, _ in PARTS if label != ONCE}
+    out["not covered (Python, PETSc glue)"] = (v["wall_s"] - sum(v["own"].values())) / its
+    return out
+
+
+def _compare(name: str, v: dict, serial: dict, serial_name: str) -> list[str]:
+    """Each part's time per Newton iteration on one rank and on v's ranks."""
+    a, b = _per_iteration(serial), _per_iteration(v)
+    rows = [[label, f"{1e3 * a[label]:.1f}", f"{1e3 * b[label]:.1f}",
+             f"{a[label] / b[label]:.2f}" if b[label] > 0 else ""]
+            for label in a if a[label] >= 0.005 * sum(a.values())]
+    ta, tb = sum(a.values()), sum(b.values())
+    # the parts that did not shrink, as a share of the one-rank iteration: Amdahl's bound
+    fixed = sum(a[k] for k in a if b[k] > 0 and a[k] / b[k] < 1.2) / ta
+    p = v["ranks"]
+    return [f"### {p} ranks against 1: {name} beside {serial_name}", "",
+            "Own time per Newton iteration (ms; the slowest rank's on several ranks). Parts "
+            "below 0.5 % of the one-rank iteration are left out.", "",
+            *harness.table(["part", "1 rank", f"{p} ranks", "speed-up"], rows), "",
+            f"Per Newton iteration: {1e3 * ta:.0f} ms on 1 rank, {1e3 * tb:.0f} ms on {p} "
+            f"({ta / tb:.2f}×; the rigid-disk stage, once per run, left out: "
+            f"{serial['own'].get(ONCE, 0.0):.0f} s and {v['own'].get(ONCE, 0.0):.0f} s); "
+            f"whole run {serial['wall_s']:.0f} s against {v['wall_s']:.0f} s "
+            f"({serial['newton_iterations']} and {v['newton_iterations']} iterations: the "
+            f"paths differ after a rearrangement). The parts that shrink by less than 1.2× "
+            f"take {100 * fixed:.0f} % of the one-rank iteration; with the rest divided "
+            f"perfectly, {p} ranks could give at most {1 / (fixed + (1 - fixed) / p):.2f}×.",
+            ""]
+
+
 def report(args) -> list[Path]:
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.rank != 0:
+        return []
     data = harness.read_data(NAME)
     lines = ["One compression per variant (N = 36, NΩ = 1/133, seed 1, default mesh, jamming "
              "→ Π target, μ at every state); own time of each part, children removed.", ""]
@@ -134,8 +189,12 @@ def report(args) -> list[Path]:
         wall = v["wall_s"]
         its = max(v["newton_iterations"], 1)
         petsc = v["petsc"]
+        ranks = v.get("ranks", 1)
+        on = (f"{ranks} ranks (slowest rank per part), " if ranks > 1 else "") + \
+            harness.machine_line(v["machine"])
         lines += [f"### {name}: {v['states']} states, {v['newton_iterations']} Newton "
-                  f"iterations, {wall:.0f} s", ""]
+                  f"iterations, {wall:.0f} s", "", f"Target Π = {v['target_pressure']:g}; "
+                  f"{on}.", ""]
         rows = []
         for label, _, _ in PARTS:
             own = v["own"].get(label, 0.0)
@@ -151,7 +210,11 @@ def report(args) -> list[Path]:
                   f"{num['count']} calls ({1e3 * num['time'] / max(num['count'], 1):.0f} ms "
                   f"each), triangular solves {petsc['MatSolve']['time']:.1f} s. Per Newton "
                   f"iteration: {1e3 * wall / its:.0f} ms in all, of which "
-                  f"{1e3 * (sym['time'] + num['time']) / its:.0f} ms factorisation.", ""]
+                  f"{1e3 * (sym['time'] + num['time']) / its:.0f} ms factorisation"
+                  + (" (rank 0)." if ranks > 1 else "."), ""]
+        base = v.get("compare_with")
+        if base:
+            lines += _compare(name, v, data["variants"][base], base)
     return [harness.write_report(harness.output_dir(NAME) / "profile.md", lines,
                                  force=args.force)]
 
@@ -160,6 +223,8 @@ def options(parser) -> None:
     parser.add_argument("--n", type=int, default=6)
     parser.add_argument("--target-pressure", type=float, default=2.0)
     parser.add_argument("--variant", default="engine")
+    parser.add_argument("--compare-with", default="",
+                        help="a one-rank variant of the same engine to set this one beside")
 
 
 if __name__ == "__main__":
