@@ -133,3 +133,20 @@ def test_compress_options_come_from_the_parameter_declarations():
             action = options[option(name)]
             assert action.default is None  # unset: the dataclass default applies
             assert f"(default {default_text(f)})" in action.help.replace("%%", "%"), name
+
+
+@pytest.mark.parametrize("given, expected", [(None, "1"), ("3", "3")])
+def test_import_sets_one_blas_thread_unless_the_user_chose(given, expected):
+    # one MPI rank or ensemble worker per core: a BLAS thread per core in each would
+    # oversubscribe the cores; a value the user set is kept
+    import os
+
+    env = {k: v for k, v in os.environ.items()
+           if k not in ("OPENBLAS_NUM_THREADS", "OMP_NUM_THREADS")}
+    if given is not None:
+        env["OPENBLAS_NUM_THREADS"] = given
+    code = ("import hydrogel_dolfinx, os; "
+            "print(os.environ['OPENBLAS_NUM_THREADS'], os.environ['OMP_NUM_THREADS'])")
+    out = subprocess.run([sys.executable, "-c", code], env=env, capture_output=True, text=True,
+                         check=True).stdout.split()
+    assert out == [expected, "1"]
