@@ -29,6 +29,7 @@ from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy
 from hydrogel_dolfinx.monolith import osmotic_pressure
 from hydrogel_dolfinx.packing import Packing, bidisperse_grid, check_separated
 from hydrogel_dolfinx.parameters import ParameterError
+from hydrogel_dolfinx.solver import linalg
 from hydrogel_dolfinx.solver.domain import JacobianDomain, energy_measure
 from hydrogel_dolfinx.solver.linalg import ZERO_MODE_SHIFT
 from hydrogel_dolfinx.solver.minimiser import Equilibrium, SolveResult
@@ -127,10 +128,14 @@ class PackingModel:
             raise RuntimeError("core_particles are set but no mesh cell lies in a core")
         return n_omega, chi, j0
 
-    def close(self) -> None:
+    def close(self, release: bool = True) -> None:
         """Free the solver's PETSc objects (the model is unusable afterwards): the SNES
-        callbacks would otherwise keep the model, its mesh and communicator alive."""
+        callbacks would otherwise keep the model, its mesh and communicator alive.
+        ``release``: also free what Python has dropped (collective: pass False where an
+        exception may have reached one rank only, which a collective would hang)."""
         self.solver.close()
+        if release:
+            linalg.release_garbage(self.comm, self.V.dofmap.index_map.comm)
 
     # -- state -------------------------------------------------------------------------------
     def _particle_of_dofs(self) -> np.ndarray:

@@ -271,3 +271,39 @@ def test_equilibrium_recovers_from_a_factorisation_out_of_work_space():
     bound = difference_bound(residuals, lowest_eigenvalue_without(H, Q))
     diff = np.linalg.norm(remove_modes(states[1] - states[0], Q))
     assert diff <= bound
+
+
+def _garbage_entries(capfd, comms) -> list[int]:
+    """Entries of PETSc's garbage on each rank of each of ``comms`` (printed by rank 0)."""
+    from petsc4py import PETSc
+
+    capfd.readouterr()
+    for comm in comms:
+        PETSc.garbage_view(comm)
+    text = capfd.readouterr().out
+    import re
+
+    return [int(n) for n in re.findall(r"Total entries: (\d+)", text)]
+
+
+@pytest.mark.parallel
+def test_solves_leave_no_petsc_garbage(capfd):
+    """petsc4py destroys an object of a parallel communicator only in a collective cleanup:
+    without one after every solve, each matrix replaced when the contact couplings change
+    stayed allocated (a 2-rank compression of 64 particles reached 4.9 GB per rank)."""
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.model import PackingModel
+
+    comm = MPI.COMM_WORLD
+    model = PackingModel(PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1),
+                         comm)
+    comms = (model.comm, model.V.dofmap.index_map.comm)
+    for s in (0.99, 0.98):  # each step changes the state, the second the couplings too
+        model.deform_affine([s, s])
+        model.contact.rebuild_candidates()
+        result = model.equilibrate()
+        assert result.converged and result.iterations > 0
+        entries = comm.bcast(_garbage_entries(capfd, comms), root=0)  # rank 0 prints all
+        assert len(entries) == comm.size * len(comms)
+        assert entries == [0] * len(entries)
+    model.close()

@@ -19,6 +19,7 @@ atomic), snapshots past given φ, the ParaView series, the progress bar and the 
 from __future__ import annotations
 
 import math
+import sys
 import time
 from pathlib import Path
 
@@ -287,7 +288,7 @@ def compress(config: PackingConfig, control: CompressionControl, out, *, resume:
                 break
     finally:
         recorder.close()
-        model.close()
+        model.close(release=sys.exc_info()[0] is None)  # no collective after an exception
     run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))
     if status != "completed":
         raise RuntimeError(f"compression {status} at φ = {rows[-1]['phi']:.4f}")

@@ -29,6 +29,7 @@ from petsc4py import PETSc
 __all__ = [
     "ZERO_MODE_SHIFT", "DirectSolver", "FactorisationError", "add_scaled_diagonal",
     "cholesky_solve", "definite_shift", "ldlt_inertia", "lowest_eigenpair", "mumps_controls",
+    "release_garbage",
 ]
 
 ZERO_MODE_SHIFT = 1e-8
@@ -39,6 +40,20 @@ _MUMPS_WORKSPACE_ERRORS = frozenset({-8, -9, -11, -12, -14, -15, -17, -20})
 
 class FactorisationError(RuntimeError):
     """The LDLᵀ factorisation (MUMPS) failed, also after the work-space retries."""
+
+
+def release_garbage(*comms: MPI.Comm) -> None:
+    """Destroy the PETSc objects of ``comms`` that Python has let go (collective).
+
+    petsc4py frees an object of a parallel communicator only in a collective cleanup (Python
+    may drop it on one rank and not yet on another), so every wrapper a SNES callback
+    receives, and with it every Hessian replaced when the contact couplings change, stays
+    allocated until this is called: without it a 2-rank compression of 64 particles grew to
+    4.9 GB per rank. A DOLFINx vector lives on its index map's communicator, a matrix on
+    the mesh's: both are needed. Serial objects are freed at once; there this does nothing."""
+    for comm in comms:
+        if comm.size > 1:
+            PETSc.garbage_cleanup(comm)
 
 
 def mumps_controls(comm: MPI.Comm) -> dict[int, int]:
