@@ -216,9 +216,12 @@ def report(args) -> list[Path]:
             N_OMEGAS.index(kv[1]["n_omega"]), kv[1]["n"])):
         c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
         crease = _first_crease(r)
+        above = np.nonzero(c["max_stretch_ratio"] > CREASE_RATIO)[0]
         rows.append([name, LABELS[r.get("contact", "barrier")], r["status"],
                      f"{c['pressure'].max():.2f}", f"{c['phi'].max():.4f}",
                      f"{c['max_stretch_ratio'].max():.2f}",
+                     "never" if above.size == 0 else
+                     f"{c['pressure'][above[0]]:.1f} ({c['phi'][above[0]]:.3f})",
                      "none" if crease is None else
                      f"Π = {crease[0]:.2f}, φ = {crease[1]:.4f}, λ₁/λ₂ = {crease[2]:.2f}",
                      f"{np.nanmin(c['min_gap_over_dhat']):.3f}",
@@ -232,6 +235,7 @@ def report(args) -> list[Path]:
                             "lowest Π of a run that stopped", "runs with a self-contact"],
                            _summary(data)) + ["", "### Per run", ""]
     lines += harness.table(["run", "law", "status", "Π reached", "φ reached", "largest λ₁/λ₂",
+                            f"first Π (φ) with a cell above λ₁/λ₂ = {CREASE_RATIO:g}",
                             "first self-contact", "smallest gap / d̂", "wall (s)"], rows) + [""]
     if data.get("left_out"):
         lines += [f"Not finished when these data were collected (left out): "
