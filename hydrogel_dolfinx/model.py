@@ -135,7 +135,7 @@ class PackingModel:
         exception may have reached one rank only, which a collective would hang)."""
         self.solver.close()
         if release:
-            linalg.release_garbage(self.comm, self.V.dofmap.index_map.comm)
+            linalg.release_garbage(*self.solver.comms)
 
     # -- state -------------------------------------------------------------------------------
     def _particle_of_dofs(self) -> np.ndarray:

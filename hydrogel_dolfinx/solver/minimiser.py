@@ -126,7 +126,7 @@ class Equilibrium:
         self.monitor = monitor
         V = u.function_space
         self.comm = V.mesh.comm
-        self._comms = (self.comm, V.dofmap.index_map.comm)  # of its matrices, of its vectors
+        self.comms = (self.comm, V.dofmap.index_map.comm)  # of its matrices, of its vectors
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         residual = ufl.derivative(energy_form, u, v)
         self._E = fem.form(energy_form)
@@ -408,7 +408,7 @@ class Equilibrium:
         self._set_state(self._x)
         rnorm = self.assemble_residual().norm()
         converged = reason > 0 and rnorm <= self.atol * (1 + 1e-12) and self.admissible()
-        linalg.release_garbage(*self._comms)  # the matrices and wrappers this solve dropped
+        linalg.release_garbage(*self.comms)  # the matrices and wrappers this solve dropped
         return SolveResult(
             converged=bool(converged),
             reason=int(reason),
