@@ -72,6 +72,7 @@ BENCHMARKS = (
     Benchmark("engine", "The engine before and after the speed work", ("engine.md",)),
     Benchmark("contact_models", "Contact models: the barrier as d̂ → 0 beside node pairs",
               ("contact_models.md",), ("contact_models.png", "skin_free.png")),
+    Benchmark("rerun", "Campaign runs redone on another CPU and ipctk build", ("rerun.md",)),
     Benchmark("mu_certificate", "Which states need μ's strain step", ("mu_certificate.md",),
               data="contact_models"),
     Benchmark("high_pressure", "High pressure with the barrier contacts", ("high_pressure.md",),

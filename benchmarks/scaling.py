@@ -176,7 +176,7 @@ def run(args) -> None:
             path = OUT / "runs" / f"n{n}_np{r}"
             if (path / "compression.csv").exists():
                 runs[f"n{n}_np{r}"] = {"n": n, "ranks": r, **collect(path)}
-    harness.write_data(NAME, {"target": TARGET, "runs": runs})
+    harness.write_data(NAME, {**old, "target": TARGET, "runs": runs})  # keeps the machines
 
 
 def measure(run: dict, window: int | None = None) -> dict:

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from helpers import squeezed_pair, taylor_rates_of_array
 from mpi4py import MPI
+from petsc4py import PETSc
 
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
@@ -62,6 +63,24 @@ def test_contact_energy_and_pairs_independent_of_partition():
     g_par = par.solver.assemble_residual().norm()
     g_ser = ser.solver.assemble_residual().norm()
     assert g_par == pytest.approx(g_ser, rel=1e-10)
+
+
+@pytest.mark.parallel
+def test_couplings_across_ranks_are_preallocated():
+    """A pair whose nodes live on different ranks is in the matrix's pattern from the start:
+    the Hessian of a new matrix allocates nothing, and equals the serial one."""
+    comm = MPI.COMM_WORLD
+    par = PackingModel(CONFIG, comm)
+    ser = PackingModel(CONFIG, MPI.COMM_SELF)
+    for model in (par, ser):
+        _squeezed(model, 0.9 * model.law.R)
+    if comm.size > 1:  # the case this is about occurs
+        assert comm.allreduce(par.contact.remote_couplings()[0].size, MPI.SUM) > 0
+    A = par.solver.assemble_hessian()
+    assert comm.allreduce(A.getInfo(PETSc.Mat.InfoType.LOCAL)["mallocs"], MPI.SUM) == 0
+    frobenius = PETSc.NormType.FROBENIUS
+    assert A.norm(frobenius) == pytest.approx(ser.solver.assemble_hessian().norm(frobenius),
+                                              rel=1e-12)
 
 
 def test_two_particle_squeeze_is_symmetric():

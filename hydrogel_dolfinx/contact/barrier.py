@@ -354,6 +354,20 @@ def _collision_mesh(
     return mesh
 
 
+def _set_vertex_areas(mesh: ipctk.CollisionMesh, w: NDArray[np.float64], n: int) -> None:
+    """Give the collision mesh the weights ``w`` as its vertex areas. ipctk 1.6.0 has no
+    setter: it computes the areas from the rest edges, which for the ``n`` originals (every
+    collision's vertex is one) is ``w`` itself, so there it is checked instead of set."""
+    try:
+        mesh.vertex_areas = w
+    except AttributeError:
+        own = np.asarray(mesh.vertex_areas)[:n]
+        if not np.allclose(own, w[:n], rtol=1e-12, atol=0.0):
+            raise RuntimeError("ipctk's vertex areas differ from the barrier's weights "
+                               f"(largest difference {np.max(np.abs(own - w[:n])):.3g})"
+                               ) from None
+
+
 class PeriodicBarrier:
     """The barrier energy of the module docstring for surface rings in a periodic cell.
 
@@ -436,7 +450,7 @@ class PeriodicBarrier:
         )
         self._mesh = _collision_mesh(self.rest[self._map] + self._img * box, self._cedges,
                                      self._filter)
-        self._mesh.vertex_areas = self.weights[self._map]
+        _set_vertex_areas(self._mesh, self.weights[self._map], self.n)
         self._ccd_mesh = _collision_mesh(self._mesh.rest_positions, self._cedges,
                                          self._ccd_filter)
         yc = self._collision_positions(y, box)

@@ -143,6 +143,9 @@ class BarrierItem:
     def insert_sparsity(self, pattern) -> None:
         self.surface.insert_pairs(pattern, self._pairs)
 
+    def remote_couplings(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.surface.remote_pairs(self._pairs)
+
     def max_step(self, u: fem.Function, du: fem.Function) -> float:
         alpha = self.kernel.max_step(self.surface.values(du))
         return 1.0 if alpha >= 1.0 else self.margin * alpha

@@ -119,6 +119,9 @@ class ContactItem:
     def insert_sparsity(self, pattern) -> None:
         self.surface.insert_pairs(pattern, self.nlist.pairs)
 
+    def remote_couplings(self) -> tuple[np.ndarray, np.ndarray]:
+        return self.surface.remote_pairs(self.nlist.pairs)
+
     def max_step(self, u: fem.Function, du: fem.Function) -> float:
         """No listed pair may close by more than half its distance, and no surface node move
         more than skin/2, so that no pair can jump through the repulsion in one step."""

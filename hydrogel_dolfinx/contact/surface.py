@@ -79,6 +79,8 @@ class Surface:
         self.offset = int(np.sum(counts[: self.comm.rank]))
         self.n_local = counts[self.comm.rank]
         self.rings = surface_rings(self.X, self.owner)
+        # local dof block of every gathered node on this rank (owned or ghost), −1 if none
+        self.local_blocks = self.imap.global_to_local(self.global_blocks.astype(np.int64))
 
     @property
     def n_nodes(self) -> int:
@@ -128,10 +130,10 @@ class Surface:
 
     def insert_pairs(self, pattern, pairs: np.ndarray) -> None:
         """Insert the couplings of node pairs (gathered numbering) into a sparsity pattern;
-        pairs whose nodes are not both local to this rank are left to PETSc's allocation."""
+        pairs whose nodes are not both local to this rank are :meth:`remote_pairs`."""
         if pairs.size == 0:
             return
-        local = self.imap.global_to_local(self.global_blocks.astype(np.int64))
+        local = self.local_blocks
         i_loc, j_loc = local[pairs[:, 0]], local[pairs[:, 1]]
         both = (i_loc >= 0) & (j_loc >= 0)
         i_loc, j_loc = i_loc[both], j_loc[both]
@@ -144,6 +146,15 @@ class Surface:
         for row in np.nonzero(np.diff(adj.indptr))[0]:
             cols = adj.indices[adj.indptr[row]: adj.indptr[row + 1]].astype(np.int32)
             pattern.insert(np.array([row], dtype=np.int32), cols)
+
+    def remote_pairs(self, pairs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The couplings of node pairs that :meth:`insert_pairs` cannot insert: owned row,
+        column not local to this rank; as (rows, cols) of global dof blocks."""
+        local = self.local_blocks
+        r = np.concatenate([pairs[:, 0], pairs[:, 1]]) if pairs.size else np.zeros(0, int)
+        c = np.concatenate([pairs[:, 1], pairs[:, 0]]) if pairs.size else np.zeros(0, int)
+        keep = (local[r] >= 0) & (local[r] < self.imap.size_local) & (local[c] < 0)
+        return self.global_blocks[r[keep]], self.global_blocks[c[keep]]
 
     def local_index(self) -> np.ndarray:
         """Gathered surface-node index of every local dof block (owned and ghost), −1 if none."""

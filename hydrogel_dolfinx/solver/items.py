@@ -44,7 +44,9 @@ class EnergyItem(Protocol):
         """Largest fraction α ∈ (0, 1] of the step ``u + α du`` the item accepts."""
 
     # optional: ``admissible() -> bool`` (default True), ``violation() -> str`` (why not),
-    # ``pattern_version: int`` (changes when the couplings of ``insert_sparsity`` change)
+    # ``pattern_version: int`` (changes when the couplings of ``insert_sparsity`` change),
+    # ``remote_couplings() -> (rows, cols)`` (global block indices, rows owned here: the
+    # couplings to blocks not local to this rank, which a sparsity pattern cannot hold)
 
 
 def admissible(items) -> bool:

@@ -29,7 +29,7 @@ from petsc4py import PETSc
 __all__ = [
     "ZERO_MODE_SHIFT", "DirectSolver", "FactorisationError", "add_scaled_diagonal",
     "cholesky_solve", "definite_shift", "ldlt_inertia", "lowest_eigenpair", "mumps_controls",
-    "release_garbage",
+    "preallocated_matrix", "release_garbage",
 ]
 
 ZERO_MODE_SHIFT = 1e-8
@@ -54,6 +54,42 @@ def release_garbage(*comms: MPI.Comm) -> None:
     for comm in comms:
         if comm.size > 1:
             PETSc.garbage_cleanup(comm)
+
+
+def preallocated_matrix(template: PETSc.Mat, pattern, rows, cols) -> PETSc.Mat:
+    """A matrix of ``template``'s layout whose pattern is the finalised DOLFINx ``pattern``
+    plus the block couplings ``rows``, ``cols`` (global block indices, rows owned here).
+
+    A DOLFINx pattern holds only columns local to the rank (owned or ghost). A contact
+    between particles meshed on different ranks couples blocks that are neither; PETSc would
+    allocate those entries one by one when the Hessian first reaches them (on 2 ranks,
+    36 particles: about 5400 reallocations, 0.25 s instead of 0.05 s for every new matrix).
+    Here they are in the pattern from the start."""
+    links, offsets = pattern.graph  # rows: owned, then ghost (left to their owners)
+    rmap, cmap = pattern.index_map(0), pattern.index_map(1)
+    n = rmap.size_local
+    size = cmap.size_global
+    brow = np.repeat(np.arange(n, dtype=np.int64), np.diff(offsets[: n + 1]))
+    bcol = cmap.local_to_global(np.ascontiguousarray(links[: offsets[n]], dtype=np.int32))
+    # the added columns are not local, so not in the pattern: only they need deduplicating
+    extra = np.unique((np.asarray(rows, dtype=np.int64) - rmap.local_range[0]) * size
+                      + np.asarray(cols, dtype=np.int64))
+    key = np.sort(np.concatenate([brow * size + bcol, extra]))
+    brow, bcol = key // size, key % size
+    bs = template.getBlockSize()
+    # point row bs·b + a holds the point columns bs·c + k of every block column c of row b
+    count = np.bincount(brow, minlength=n)
+    length = np.repeat(count, bs)
+    first = np.repeat(np.cumsum(count) - count, bs)
+    entry = np.repeat(first - (np.cumsum(length) - length), length) + np.arange(length.sum())
+    indices = (bs * bcol[entry][:, None] + np.arange(bs)).ravel()
+    indptr = np.concatenate([[0], np.cumsum(bs * length)])
+    A = PETSc.Mat().create(template.getComm())
+    A.setSizes(template.getSizes(), bsize=bs)
+    A.setType(template.getType())
+    A.setPreallocationCSR((indptr.astype(PETSc.IntType), indices.astype(PETSc.IntType)))
+    A.setLGMap(*template.getLGMap())
+    return A
 
 
 def mumps_controls(comm: MPI.Comm) -> dict[int, int]:

@@ -209,8 +209,15 @@ class Equilibrium:
         from dolfinx.cpp.la.petsc import create_matrix
 
         A = create_matrix(self.comm, pattern)
-        # couplings whose nodes are not both local to this rank are added by PETSc's own
-        # allocation (a new pattern: the next factorisation redoes its analysis)
+        if self.comm.size > 1:  # couplings the pattern cannot hold: those across ranks
+            remote = [item.remote_couplings() for item in self.items
+                      if hasattr(item, "remote_couplings")]
+            rows = np.concatenate([np.zeros(0, np.int64), *(r for r, _ in remote)])
+            cols = np.concatenate([np.zeros(0, np.int64), *(c for _, c in remote)])
+            template, A = A, linalg.preallocated_matrix(A, pattern, rows, cols)
+            template.destroy()
+        # a coupling no item announced is still allocated by PETSc (a new pattern: the next
+        # factorisation redoes its analysis)
         A.setOption(PETSc.Mat.Option.NEW_NONZERO_ALLOCATION_ERR, False)
         A.setOption(PETSc.Mat.Option.SYMMETRIC, True)
         return A
