@@ -136,6 +136,12 @@ def test_interpenetrating_particles_are_outside_the_domain():
     u[model.particle_of_dof == ci.owner[i]] += shift
     model.set_state(u.ravel(), model.box)
     assert ci.penetrating_nodes().size > 0
+    # each rank tests its own nodes; together they find what one test of every node finds
+    from hydrogel_dolfinx.contact import overlap
+
+    whole = overlap.penetrating_nodes(ci.x, ci.owner, ci.surface.rings, ci.nlist.pairs,
+                                      ci.box, within=ci.law.rc)
+    np.testing.assert_array_equal(ci.penetrating_nodes(), whole)
     assert not model.solver.admissible()
     assert model.solver.energy() == np.inf
     with pytest.raises(DomainError, match="interpenetrate"):

@@ -85,16 +85,21 @@ class ContactItem:
         self.rebuilds += 1
 
     def penetrating_nodes(self) -> np.ndarray:
-        """Surface nodes (gathered numbering) inside another particle (:mod:`overlap`)."""
+        """Surface nodes (gathered numbering) inside another particle (:mod:`overlap`); each
+        rank tests its own nodes and all ranks get all (collective)."""
         if self._penetrating is None:
-            self._penetrating = overlap.penetrating_nodes(
-                self.x, self.owner, self.surface.rings, self.nlist.pairs, self.box,
-                within=self.law.rc)
+            s = self.surface
+            parallel = s.comm.size > 1
+            found = overlap.penetrating_nodes(
+                self.x, self.owner, s.rings, self.nlist.pairs, self.box, within=self.law.rc,
+                tested=(s.offset, s.offset + s.n_local) if parallel else None)
+            # owned ranges are contiguous in rank order: the result stays sorted
+            self._penetrating = np.concatenate(s.comm.allgather(found)) if parallel else found
         return self._penetrating
 
     def admissible(self) -> bool:
         """False if particles interpenetrate: the solver then treats the state as outside the
-        domain (infinite energy), like J ≤ 1. Same answer on every rank (all nodes gathered)."""
+        domain (infinite energy), like J ≤ 1. Collective; the same answer on every rank."""
         return self.penetrating_nodes().size == 0
 
     def violation(self) -> str:
@@ -113,8 +118,11 @@ class ContactItem:
         # every listed pair, also those beyond rc (zeros): the matrix keeps its pattern
         if self._blocks is None or self._blocks[0] != self.pattern_version:
             self._blocks = (self.pattern_version, PairBlocks(self.surface, self.nlist.pairs))
-        K = contact.hessian_blocks(self.law, self.x, self.nlist.pairs, self.box)
-        self._blocks[1].add(A, K)
+        blocks = self._blocks[1]
+        pairs = self.nlist.pairs
+        if blocks.pairs.size < pairs.shape[0]:  # on several ranks: the pairs with rows here
+            pairs = pairs[blocks.pairs]
+        blocks.add(A, contact.hessian_blocks(self.law, self.x, pairs, self.box))
 
     def insert_sparsity(self, pattern) -> None:
         self.surface.insert_pairs(pattern, self.nlist.pairs)

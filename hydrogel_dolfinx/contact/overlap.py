@@ -46,11 +46,14 @@ def penetrating_nodes(
     pairs: ArrayLike,
     box: ArrayLike,
     within: float = np.inf,
+    tested: tuple[int, int] | None = None,
 ) -> NDArray[np.int64]:
     """Indices of nodes lying inside a particle other than their own (sorted, unique).
 
     Only pairs closer than ``within`` are candidates: a node that has just crossed a surface
-    is within a surface spacing of one of its nodes, far inside the contact cut-off."""
+    is within a surface spacing of one of its nodes, far inside the contact cut-off.
+    ``tested = (lo, hi)`` tests only the nodes ``lo ≤ i < hi`` (each node's test is its own,
+    so ranks can share the nodes out)."""
     x = np.asarray(x, dtype=float)
     pairs = np.asarray(pairs, dtype=np.int64).reshape(-1, 2)
     if pairs.size == 0:
@@ -59,6 +62,9 @@ def penetrating_nodes(
     # each pair tests both ways: node (column 0) against the particle of node (column 1)
     node = np.concatenate([pairs[:, 0], pairs[:, 1]])
     near = np.concatenate([pairs[:, 1], pairs[:, 0]])
+    if tested is not None:
+        mine = (node >= tested[0]) & (node < tested[1])
+        node, near = node[mine], near[mine]
     d = minimum_image(x[node] - x[near], box)
     close = np.einsum("ij,ij->i", d, d) < within * within
     node, near, d = node[close], near[close], d[close]

@@ -183,7 +183,10 @@ class PairBlocks:
         r0, r1 = surface.imap.local_range
         own = (rows >= r0) & (rows < r1)
         self._entry = np.flatnonzero(own)  # which of the 4m block entries are ours
-        self._pair = self._entry % max(m, 1)
+        pair = self._entry % max(m, 1)
+        # the pairs with a row here: in parallel the others need no stiffness on this rank
+        self.pairs = np.unique(pair)
+        self._pair = np.searchsorted(self.pairs, pair)
         self._sign = np.where(self._entry < 2 * m, 1.0, -1.0)
         n = surface.imap.size_global
         key = rows[own] * n + cols[own]
@@ -195,7 +198,8 @@ class PairBlocks:
         self.n_blocks = unique.size
 
     def add(self, A: PETSc.Mat, K: np.ndarray) -> None:
-        """A += the pair blocks of stiffnesses ``K`` (M, 2, 2) (ADD_VALUES, owned rows)."""
+        """A += the pair blocks of stiffnesses ``K`` (len(self.pairs), 2, 2) of the pairs
+        :attr:`pairs` (indices into the pair list) (ADD_VALUES, owned rows)."""
         if self.n_blocks == 0:
             return
         vals = (self._sign[:, None] * K[self._pair].reshape(-1, 4))
