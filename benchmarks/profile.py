@@ -159,8 +159,9 @@ def _compare(name: str, v: dict, serial: dict, serial_name: str) -> list[str]:
              f"{a[label] / b[label]:.2f}" if b[label] > 0 else ""]
             for label in a if a[label] >= 0.005 * sum(a.values())]
     ta, tb = sum(a.values()), sum(b.values())
-    # the parts that did not shrink, as a share of the one-rank iteration: Amdahl's bound
-    fixed = sum(a[k] for k in a if b[k] > 0 and a[k] / b[k] < 1.2) / ta
+    # the parts that did not shrink (within 5 %), as a share of the one-rank iteration:
+    # Amdahl's bound with everything else divided perfectly
+    fixed = sum(a[k] for k in a if b[k] > 0 and a[k] / b[k] < 1.05) / ta
     p = v["ranks"]
     return [f"### {p} ranks against 1: {name} beside {serial_name}", "",
             "Own time per Newton iteration (ms; the slowest rank's on several ranks). Parts "
@@ -171,8 +172,8 @@ def _compare(name: str, v: dict, serial: dict, serial_name: str) -> list[str]:
             f"{serial['own'].get(ONCE, 0.0):.0f} s and {v['own'].get(ONCE, 0.0):.0f} s); "
             f"whole run {serial['wall_s']:.0f} s against {v['wall_s']:.0f} s "
             f"({serial['newton_iterations']} and {v['newton_iterations']} iterations: the "
-            f"paths differ after a rearrangement). The parts that shrink by less than 1.2× "
-            f"take {100 * fixed:.0f} % of the one-rank iteration; with the rest divided "
+            f"paths differ after a rearrangement). The parts that do not shrink (by less than "
+            f"5 %) take {100 * fixed:.0f} % of the one-rank iteration; with the rest divided "
             f"perfectly, {p} ranks could give at most {1 / (fixed + (1 - fixed) / p):.2f}×.",
             ""]
 
