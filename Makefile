@@ -31,9 +31,11 @@ demo: venv
 
 test: test-serial test-parallel
 
-# --durations: the slowest tests of every serial run, so the suite's time budget stays visible
+# --durations: the slowest tests of every serial run, so the suite's time budget stays visible;
+# -n: one worker per core (each process runs one BLAS thread), a test module per worker at a
+# time so that module fixtures are computed once
 test-serial: venv
-	$(PY) -m pytest -q -p no:randomly --durations=8
+	$(PY) -m pytest -q -p no:randomly --durations=8 -n $(NP) --dist loadscope
 
 test-parallel: venv
 	$(MPIEXEC) -n $(NP) $(PY) -m pytest -q -m "parallel and not slow" -p no:cacheprovider \

@@ -69,6 +69,8 @@ BENCHMARKS = (
     Benchmark("facet_statistics", "Facet kinematics and local pressure",
               ("facet_statistics.md",), (), ("facet_statistics.md", "facet_statistics.csv")),
     Benchmark("profile", "Where the time of a compression goes", ("profile.md",)),
+    Benchmark("mumps_analysis", "MUMPS: sequential against parallel analysis, 1 and 2 ranks",
+              ("mumps_analysis.md",)),
     Benchmark("engine", "The engine before and after the speed work", ("engine.md",)),
     Benchmark("contact_models", "Contact models: the barrier as d̂ → 0 beside node pairs",
               ("contact_models.md",), ("contact_models.png", "skin_free.png")),

@@ -181,11 +181,13 @@ def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(source, run)
     before = read_table(run / "compression.csv")
-    # resumed and extended: the rows already there stay, the new ones follow
-    rows = compress(config, CompressionControl(target_pressure=None, target_phi=1.4,
+    # resumed and extended: the rows already there stay, the new ones follow (on the plain
+    # barrier the extension passes a rearrangement with cut steps; further on, to φ = 1.4,
+    # a second one alone took as long as the rest of this module)
+    rows = compress(config, CompressionControl(target_pressure=None, target_phi=1.33,
                                                shear_eps=None),
                     run, comm=MPI.COMM_SELF, progress=False, resume=True)
-    assert rows[-1]["phi"] >= 1.4 and len(rows) > len(before)
+    assert rows[-1]["phi"] >= 1.33 and len(rows) > len(before)
     assert [r["phi"] for r in rows[: len(before)]] == [r["phi"] for r in before]
     assert all(r["snes_reason"] > 0 and r["negative_eigenvalues"] == 0 for r in rows)
     assert all(r["min_gap_over_dhat"] > 0 for r in rows)

@@ -30,6 +30,7 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
+from hydrogel_dolfinx import jit
 from hydrogel_dolfinx.analysis.shear import PackingStrain, sheared_equilibrium
 from hydrogel_dolfinx.geometry import particle_cells
 from hydrogel_dolfinx.material import deformation_gradient, kirchhoff_stress
@@ -71,17 +72,17 @@ class _Forms:
         x = ufl.SpatialCoordinate(mesh) + model.u
         adj = ufl.as_matrix([[F[1, 1], -F[0, 1]], [-F[1, 0], F[0, 0]]])  # J F⁻¹
         g = ufl.grad(self.w) * adj  # J ∇_x δu
-        self.area = fem.form(J * q * dx)
-        self.pressure = fem.form(-0.5 * ufl.tr(tau) * q * dx)
-        self.shear = fem.form(0.5 * (g[0, 0] - g[1, 1]) * q * dx)
-        self.moment = fem.form(J * ufl.inner(x, q2) * dx)
+        self.area = jit.form(J * q * dx)
+        self.pressure = jit.form(-0.5 * ufl.tr(tau) * q * dx)
+        self.shear = jit.form(0.5 * (g[0, 0] - g[1, 1]) * q * dx)
+        self.moment = jit.form(J * ufl.inner(x, q2) * dx)
         dJ = ufl.tr(g)  # the first variation of J along δu
-        self.increment = fem.form(J * ufl.inner(self.w, q2) * dx)
-        self.increment_area = fem.form(dJ * q * dx)
-        self.increment_moment = fem.form(dJ * ufl.inner(x, q2) * dx)
-        self.dry_area = fem.form(q * dx)
-        self.dry_moment = fem.form(ufl.inner(x, q2) * dx)
-        self.dry_increment = fem.form(ufl.inner(self.w, q2) * dx)
+        self.increment = jit.form(J * ufl.inner(self.w, q2) * dx)
+        self.increment_area = jit.form(dJ * q * dx)
+        self.increment_moment = jit.form(dJ * ufl.inner(x, q2) * dx)
+        self.dry_area = jit.form(q * dx)
+        self.dry_moment = jit.form(ufl.inner(x, q2) * dx)
+        self.dry_increment = jit.form(ufl.inner(self.w, q2) * dx)
         self.n_owned = self.Q.dofmap.index_map.size_local
         self.particle = self._particle_function(model)
         self.particle_of_cell = self.particle.x.array[: self.n_owned].astype(np.int64)

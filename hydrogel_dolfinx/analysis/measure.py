@@ -24,6 +24,7 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
+from hydrogel_dolfinx import jit
 from hydrogel_dolfinx.material import deformation_gradient, flory_rehner_energy, kirchhoff_stress
 from hydrogel_dolfinx.solver.domain import JacobianDomain, jacobian_points
 from hydrogel_dolfinx.solver.items import DomainError
@@ -70,15 +71,15 @@ class StateProbe:
         F = deformation_gradient(u)
         J = ufl.det(F)
         tau = kirchhoff_stress(F, n_omega, chi)
-        self._area = fem.form(J * dx)
-        self._dry = fem.form(fem.Constant(mesh, 1.0) * dx)
-        self._j0 = fem.form(j0 * dx if not isinstance(j0, float | int) else fem.Constant(
+        self._area = jit.form(J * dx)
+        self._dry = jit.form(fem.Constant(mesh, 1.0) * dx)
+        self._j0 = jit.form(j0 * dx if not isinstance(j0, float | int) else fem.Constant(
             mesh, float(j0)) * dx)
-        self._tau = [[fem.form(tau[i, j] * dx) for j in range(self.d)] for i in range(self.d)]
-        self._energy = fem.form(flory_rehner_energy(F, n_omega, chi) * dx)
+        self._tau = [[jit.form(tau[i, j] * dx) for j in range(self.d)] for i in range(self.d)]
+        self._energy = jit.form(flory_rehner_energy(F, n_omega, chi) * dx)
         degree = u.function_space.ufl_element().embedded_superdegree
         self.domain = JacobianDomain(u) if domain is None else domain
-        self._F_expr = fem.Expression(F, jacobian_points(degree))
+        self._F_expr = jit.expression(F, jacobian_points(degree))
         tdim = mesh.topology.dim
         self._cells = np.arange(mesh.topology.index_map(tdim).size_local, dtype=np.int32)
         self._mesh = mesh

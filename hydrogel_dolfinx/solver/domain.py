@@ -22,6 +22,8 @@ import ufl
 from dolfinx import fem
 from mpi4py import MPI
 
+from hydrogel_dolfinx import jit
+
 __all__ = ["ENERGY_QUADRATURE", "JacobianDomain", "energy_measure", "fraction_to_boundary",
            "jacobian_points", "node_points"]
 
@@ -76,7 +78,7 @@ class _GradientAt:
 
     def __init__(self, f: fem.Function, points: np.ndarray):
         mesh = f.function_space.mesh
-        self._expr = fem.Expression(ufl.grad(f), points) if len(points) else None
+        self._expr = jit.expression(ufl.grad(f), points) if len(points) else None
         self._mesh = mesh
         # owned + ghost cells: a ghost is checked twice, which is harmless
         self._cells = np.arange(mesh.topology.index_map(mesh.topology.dim).size_local,

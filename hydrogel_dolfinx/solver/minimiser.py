@@ -54,6 +54,7 @@ from dolfinx.fem import petsc as fem_petsc
 from mpi4py import MPI
 from petsc4py import PETSc
 
+from hydrogel_dolfinx import jit
 from hydrogel_dolfinx.solver import linalg
 from hydrogel_dolfinx.solver.items import DomainError, EnergyItem, pattern_key, violations
 from hydrogel_dolfinx.solver.items import admissible as items_admissible
@@ -129,9 +130,9 @@ class Equilibrium:
         self.comms = (self.comm, V.dofmap.index_map.comm)  # of its matrices, of its vectors
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         residual = ufl.derivative(energy_form, u, v)
-        self._E = fem.form(energy_form)
-        self._F = fem.form(residual)
-        self._J = fem.form(ufl.derivative(residual, u, du))
+        self._E = jit.form(energy_form)
+        self._F = jit.form(residual)
+        self._J = jit.form(ufl.derivative(residual, u, du))
         self.mass = self._lumped_mass(V, v)
         self._shift_work = self.mass.duplicate()
         self._step = fem.Function(V)
@@ -156,7 +157,7 @@ class Equilibrium:
     def _lumped_mass(self, V, v) -> PETSc.Vec:
         """Lumped dry mass: the metric of the proximal shift, zero on Dirichlet dofs."""
         ones = ufl.as_vector([1.0] * V.mesh.geometry.dim)
-        mass = fem_petsc.assemble_vector(fem.form(ufl.inner(ones, v) * ufl.dx))
+        mass = fem_petsc.assemble_vector(jit.form(ufl.inner(ones, v) * ufl.dx))
         mass.ghostUpdate(PETSc.InsertMode.ADD, PETSc.ScatterMode.REVERSE)
         fem_petsc.set_bc(mass, self.bcs, alpha=0.0)
         return mass
