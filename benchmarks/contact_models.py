@@ -186,11 +186,18 @@ def _refined(variant: str) -> str:
     return variant.rsplit("_h", 1)[0]
 
 
+def _completed(runs) -> set[int]:
+    """Seeds with a run that reached the target: comparisons between variants pair only those
+    (a run that stopped early has no states in the upper bins, and its seed would enter one
+    side of a comparison there and not the other)."""
+    return {r["seed"] for r in runs if r["status"] == "completed"}
+
+
 def _mesh_rows(groups: dict, n_omega: str, edges, fine: str) -> list[list]:
-    """Per Π bin: μ on the default mesh over the seeds the refined variant ``fine`` has, μ on
-    the refined mesh, their relative difference (± from the two standard errors)."""
-    runs = groups.get((fine, n_omega), [])
-    seeds = {r["seed"] for r in runs}
+    """Per Π bin: μ on the default mesh over the seeds the refined variant ``fine`` completed,
+    μ on the refined mesh, their relative difference (± from the two standard errors)."""
+    seeds = _completed(groups.get((fine, n_omega), []))
+    runs = [r for r in groups.get((fine, n_omega), []) if r["seed"] in seeds]
     coarse = [r for r in groups.get((_refined(fine), n_omega), []) if r["seed"] in seeds]
     a = runsets.binned(coarse, "mu_linear", edges)
     b = runsets.binned(runs, "mu_linear", edges)
@@ -209,12 +216,15 @@ def _mesh_lines(groups: dict, n_omega: str, edges) -> list[str]:
     for fine in (v for v in VARIANTS if "_h" in v):
         if (fine, n_omega) not in groups:
             continue
-        seeds = sorted({r["seed"] for r in groups[(fine, n_omega)]})
+        seeds = sorted(_completed(groups[(fine, n_omega)]))
+        if not seeds:
+            continue
         base = VARIANTS[_refined(fine)][1]
         lines += [f"### μ(Π) as h → 0: {base}, NΩ = {n_omega}", "",
-                  f"The same seeds ({', '.join(map(str, seeds))}) on the default mesh "
-                  f"(h = 0.07) and refined ({VARIANTS[fine][1].rsplit(', ', 1)[-1]}); the "
-                  "paths differ (rearrangements), so only the bins compare.", ""]
+                  f"The same seeds ({', '.join(map(str, seeds))}: those the refined mesh "
+                  f"took to Π = {TARGET:g}) on the default mesh (h = 0.07) and refined "
+                  f"({VARIANTS[fine][1].rsplit(', ', 1)[-1]}); the paths differ "
+                  "(rearrangements), so only the bins compare.", ""]
         lines += harness.table(["Π bin", "h = 0.07", VARIANTS[fine][1].rsplit(", ", 1)[-1],
                                 "refined against default"],
                                _mesh_rows(groups, n_omega, edges, fine)) + [""]
@@ -227,9 +237,9 @@ SKIN_FREE_EDGES = np.array([3.0, 5.0, 7.0, 10.0 + 1e-9])  # the smooth part of t
 
 
 def _common(groups: dict, n_omega: str, variants) -> list[list[dict]]:
-    """The runs of each variant restricted to the seeds every variant has."""
+    """The runs of each variant restricted to the seeds every variant took to the target."""
     runs = [groups.get((v, n_omega), []) for v in variants]
-    seeds = set.intersection(*({r["seed"] for r in rs} for rs in runs)) if runs else set()
+    seeds = set.intersection(*(_completed(rs) for rs in runs)) if runs else set()
     return [[r for r in rs if r["seed"] in seeds] for rs in runs]
 
 
@@ -280,13 +290,14 @@ def _skin_free_lines(groups: dict) -> list[str]:
         return []
     lines = ["### An estimate of the skin-free μ(Π)", "",
              "Smooth barrier, d̂ = 0.03, on h = 0.07, 0.05 and 0.035 (the seeds all three "
-             "have; paths differ between meshes, so only the bins compare). The estimate is "
-             "the finest mesh's μ times the d̂ factor μ(d̂ = 0.01)/μ(d̂ = 0.03) of the default "
-             "mesh (both NΩ pooled, the seeds both have; it assumes the d̂ and h effects "
-             "separate). Its error bar adds in quadrature the finest mesh's standard error "
-             "(over states), the h error a first-order convergence would leave, "
-             "|μ(0.05) − μ(0.035)|/(0.05/0.035 − 1), and the whole d̂ correction. Standard "
-             "errors over the states of few runs understate the spread between packings.", ""]
+             "took to Π = 10; paths differ between meshes, so only the bins compare). The "
+             "estimate is the finest mesh's μ times the d̂ factor μ(d̂ = 0.01)/μ(d̂ = 0.03) of "
+             "the default mesh (both NΩ pooled, the seeds both took to Π = 10; it assumes the "
+             "d̂ and h effects separate). Its error bar adds in quadrature the finest mesh's "
+             "standard error (over states), the h error a first-order convergence would "
+             "leave, |μ(0.05) − μ(0.035)|/(0.05/0.035 − 1), and the whole d̂ correction. "
+             "Standard errors over the states of few runs understate the spread between "
+             "packings.", ""]
     for n_omega in N_OMEGAS:
         if (SKIN_FREE_LEVELS[-1], n_omega) not in groups:
             continue

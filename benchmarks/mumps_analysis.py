@@ -25,10 +25,14 @@ import harness
 import numpy as np
 
 NAME = "mumps_analysis"
-STATES = {  # label: run folder under benchmarks/output
-    "N = 36, default mesh, Π ≈ 2": "profile/runs/engine of 2026-12-22, 1 rank, 1 BLAS thread",
-    "N = 36, coarse mesh, Π ≈ 0.5": "scaling/runs/n6_np1",
-    "N = 64, coarse mesh, Π ≈ 0.5": "scaling/runs/n8_np1",
+PROFILE_RUN = "engine of 2026-12-22, 1 rank, 1 BLAS thread"
+STATES = {  # label: (run folder under benchmarks/output, the command that makes it)
+    "N = 36, default mesh, Π ≈ 2": (f"profile/runs/{PROFILE_RUN}",
+                                     f"python benchmarks/profile.py --variant '{PROFILE_RUN}'"),
+    "N = 36, coarse mesh, Π ≈ 0.5": ("scaling/runs/n6_np1",
+                                      "python benchmarks/scaling.py --sizes 6 --ranks 1"),
+    "N = 64, coarse mesh, Π ≈ 0.5": ("scaling/runs/n8_np1",
+                                      "python benchmarks/scaling.py --sizes 8 --ranks 1"),
 }
 SETTINGS = {"sequential analysis (METIS)": {28: 1, 7: 5},
             "parallel analysis (PT-SCOTCH)": {28: 2, 29: 1}}
@@ -77,11 +81,11 @@ def run(args) -> None:
 
     comm = MPI.COMM_WORLD
     data = harness.read_data(NAME, required=False) or {"states": {}}
-    for label, folder in STATES.items():
+    for label, (folder, command) in STATES.items():
         path = harness.OUTPUT / folder
         if not (path / "checkpoint.npz").exists():
-            raise harness.HarnessError(f"{harness.relative(path)} is missing: run "
-                                       f"benchmarks/{folder.split('/')[0]}.py first")
+            raise harness.HarnessError(f"{harness.relative(path)} is missing (run folders are "
+                                       f"not committed): make it with `{command}`")
         model = PackingModel.from_run(path, comm=comm)
         A = model.solver.assemble_hessian()
         # a right-hand side in the range of A (a state's Hessian can be singular: the
