@@ -5,10 +5,10 @@ On several ranks a Newton iteration's factorisation is the part that gains least
 and its analysis runs on one process. For each state and setting, on the ranks it is started
 with: the time of an analysis and factorisation of a new matrix, and of a numeric-only
 refactorisation (medians of ``--repeats``), the factor's entries (INFOG(29)) and flops
-(RINFOG(3)), and the inertia, and the residual of one solve.
-Run it on one rank too (the default setting only): the numeric speed-up of the factorisation.
+(RINFOG(3)), the inertia and the residual of one solve. Run it on one rank too (the default
+setting only): the numeric speed-up of the factorisation. Each invocation adds its rows.
 
-    mpiexec -n 2 python benchmarks/mumps_analysis.py [--repeats 7]
+    mpiexec -n 2 python benchmarks/mumps_analysis.py [--repeats 9]
     python benchmarks/mumps_analysis.py            (one rank)
     python benchmarks/mumps_analysis.py --report-only
 
