@@ -132,10 +132,10 @@ def report(args) -> list:
             last = runs[-1]
             speedup = (f"{_median(serial, 'numeric_s') / _median(runs, 'numeric_s'):.2f}×"
                        if serial and ranks > 1 else "—")
-            fresh = [np.median(r["fresh_s"]) - np.median(r["numeric_s"]) for r in runs]
             rows.append([label, entry["dofs"], ranks, name, len(runs), last["ordering"],
                          f"{last['entries'] / 1e6:.2f}", f"{last['flops']:.2e}",
-                         f"{1e3 * np.median(fresh):.0f}", _spread(runs, "numeric_s"), speedup,
+                         f"{1e3 * np.median([r['analysis_s'] for r in runs]):.0f}",
+                         _spread(runs, "numeric_s"), speedup,
                          "/".join(str(k) for k in last["inertia"]),
                          f"{max(r['residual'] for r in runs):.1e}"])
     lines = [f"MUMPS LDLᵀ of the Hessian of saved states ({harness.machines_line(data)}). "
