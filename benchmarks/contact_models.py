@@ -20,7 +20,8 @@ step and wall time per run. A line through the barrier's bins in d̂ gives a val
     python benchmarks/contact_models.py --report-only
 
 Every run is a ``hydrogel-dolfinx compress`` process in ``output/contact_models/runs``
-(resumable); the raw results kept are the per-state columns the report uses
+(resumable), with 40 Newton iterations per solve phase, the default when the campaign began;
+the raw results kept are the per-state columns the report uses
 (``benchmarks/data/contact_models.json``).
 """
 
@@ -72,6 +73,9 @@ VARIANTS = {
                               "--polish", "definite"],
                              "smooth barrier, d̂ = 0.03, definite polish"),
 }
+# the campaign began when 40 Newton iterations per phase was the default: every seed alike
+# (benchmarks/newton_budget.py compares 100 on the node-pair runs)
+BUDGET = ("--newton-iterations", "40")
 POOLED = {"smooth_0.01_definite": "smooth_0.01",  # variant: the variant it is reported with
           "smooth_0.03_h0.035_definite": "smooth_0.03_h0.035"}
 COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin_fraction",
@@ -82,6 +86,11 @@ COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin
 
 def _dhat(name: str) -> float | None:
     return None if name == "node_pair" else float(name.split("_")[1])
+
+
+def command(variant: str) -> list[str]:
+    """The options of a campaign run of ``variant``."""
+    return [*VARIANTS[variant][0], *BUDGET, "--snapshots", "1.5,1.9,2.1"]
 
 
 def _run_name(variant: str, n_omega: str, seed: int) -> str:
@@ -104,7 +113,7 @@ def run(args) -> None:
             return OUT / "runs" / _run_name(variant, n_omega, seed)
         return launch(OUT / "runs", N_SIDE, n_omega, seed, TARGET,
                       name=_run_name(variant, n_omega, seed),
-                      extra=[*VARIANTS[variant][0], "--snapshots", "1.5,1.9,2.1"])
+                      extra=command(variant))
 
     with ThreadPoolExecutor(args.workers) as pool:
         paths = list(pool.map(one, jobs))

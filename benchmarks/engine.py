@@ -12,12 +12,17 @@ the same load):
 * **correction**: the inertia correction searched afresh at every Newton iteration (``--correction
   fresh``) against the last one carried, shrunk, into the next (``carried``), on the same run
   with node pairs and with the smooth barrier (d̂ = 0.03).
+* **budget**: 40 Newton iterations per solve phase against 100 (``--newton-iterations``), with
+  node pairs and with the smooth barrier. A solve that runs out of iterations rejects its step
+  and the step is halved, so near jamming the budget decides how many iterations are spent on
+  steps that no row records.
 * **μ certificate**: whether starting μ's strain step from the linear response (today) picks
   the same tangent states as starting it from the affine map (before): both routes, both
   starts, at every state of the predictor run.
 
-Reported per run: accepted states, rejected steps, Newton iterations (all, per accepted state,
-and per state above Π = 0.5), factorisations, wall time, and the final Π and φ.
+Reported per run: accepted states, rejected steps, Newton iterations (of the accepted states,
+per accepted state, per state above Π = 0.5, and those the rejected steps spent, read from the
+run's log), wall time, and the final Π and φ.
 
     python benchmarks/engine.py [--only engine,predictor,correction,...] [--report-only]
 """
@@ -25,6 +30,7 @@ and per state above Π = 0.5), factorisations, wall time, and the final Π and �
 from __future__ import annotations
 
 import os
+import re
 import subprocess
 import sys
 from concurrent.futures import ThreadPoolExecutor
@@ -48,7 +54,14 @@ PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options
     "correction (smooth barrier)": (
         ("smooth_fresh", "package", [*SMOOTH, "--correction", "fresh"]),
         ("smooth_carried", "package", [*SMOOTH, "--correction", "carried"])),
+    "budget": (("budget_40", "package", ["--newton-iterations", "40"]),
+               ("budget_100", "package", ["--newton-iterations", "100"])),
+    "budget (smooth barrier)": (
+        ("smooth_budget_40", "package", [*SMOOTH, "--newton-iterations", "40"]),
+        ("smooth_budget_100", "package", [*SMOOTH, "--newton-iterations", "100"])),
 }
+# the rejection line of the log; older logs do not give the iterations
+REJECTED = re.compile(r"step rejected \(reason [^,)]*, (\d+) Newton iterations\)")
 COLUMNS = ("pressure", "phi", "snes_iterations", "wall_s", "shear_wall_s", "mu_linear",
            "mu_step", "rearrangement")
 
@@ -83,6 +96,9 @@ def _collect(path: Path) -> dict:
         path.parent / f"{path.name}.log").exists() else ""
     return {"status": r["status"], "wall_s": r["info"].get("wall_s"),
             "rejected": log.count("step rejected"),
+            "rejected_iterations": (sum(int(k) for k in REJECTED.findall(log))
+                                    if REJECTED.search(log) or "step rejected" not in log
+                                    else None),
             "columns": {k: r["columns"][k].tolist() for k in COLUMNS if k in r["columns"]}}
 
 
@@ -140,7 +156,9 @@ def _row(name: str, r: dict) -> list:
     c = {k: np.array([harness.num(v) for v in c_]) for k, c_ in r["columns"].items()}
     its = c["snes_iterations"]
     loaded = c["pressure"] >= 0.5
+    spent = r.get("rejected_iterations")
     return [name, r["status"], len(its), r["rejected"], int(its.sum()),
+            "—" if spent is None else spent,
             f"{its[1:].mean():.1f}", f"{its[loaded].mean():.1f}" if loaded.any() else "—",
             f"{harness.num(r['wall_s']):.0f}", f"{c['pressure'][-1]:.3f}",
             f"{c['phi'][-1]:.4f}"]
@@ -151,7 +169,8 @@ def report(args) -> list[Path]:
     lines = [f"N = 16, NΩ = 1/133, seed 1, default mesh, to Π = 4 NkT with μ at every state; "
              f"each pair run at the same time, one per core; machine "
              f"{harness.machines_line(data)}.", ""]
-    header = ["run", "status", "states", "rejected steps", "Newton its", "its / step",
+    header = ["run", "status", "states", "rejected steps", "Newton its",
+              "its in rejected steps", "its / step",
               "its / step at Π ≥ 0.5", "wall (s)", "final Π", "final φ"]
     for comparison in PAIRS:
         rows = [_row(n, r) for n, r in data["runs"].items() if r["comparison"] == comparison]

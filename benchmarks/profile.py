@@ -9,7 +9,8 @@ the line search, the inertia checks, μ (both routes), measurements and files. W
 covers is Python and PETSc overhead between them. Timers nest (the contact's energy runs
 inside a line-search energy): the table gives each part's own time, its children's removed.
 
-    python benchmarks/profile.py [--n 6] [--target-pressure 2] [--variant NAME]
+    python benchmarks/profile.py [--n 6] [--target-pressure 2] [--newton-iterations K]
+                                 [--variant NAME]
     mpiexec -n 2 python benchmarks/profile.py --variant NAME --compare-with SERIAL_NAME
     python benchmarks/profile.py --report-only
 
@@ -19,6 +20,10 @@ Under MPI every rank times its own parts; the report gives the slowest rank's ti
 and, against a one-rank variant of the same engine and machine (``--compare-with``), each
 part's time per Newton iteration on both: the parts that do not shrink on two ranks (the
 contact kernel runs on the gathered surface of every rank) bound the speed-up.
+
+The rows of ``compression.csv`` count the iterations of accepted steps only; the profile also
+counts those of every solve (rejected steps, saddle retries, μ's strain step), the work the
+wall time pays for.
 """
 
 # isort: off
@@ -96,6 +101,24 @@ def _install(timers: Timers) -> None:
         setattr(owner, name, timers.wrap(label, getattr(owner, name)))
 
 
+def _count_solves(counts: dict) -> None:
+    """Add every solve's Newton iterations to ``counts`` (accepted or not)."""
+    from hydrogel_dolfinx.solver.minimiser import Equilibrium
+
+    solve = Equilibrium.solve
+
+    @functools.wraps(solve)
+    def counted(self):
+        result = solve(self)
+        counts["solves"] += 1
+        counts["iterations"] += result.iterations
+        counts["failed"] += not result.converged
+        counts["failed_iterations"] += 0 if result.converged else result.iterations
+        return result
+
+    Equilibrium.solve = counted
+
+
 def _petsc_events() -> dict:
     from petsc4py import PETSc
 
@@ -121,11 +144,17 @@ def run(args) -> None:
     PETSc.Log.begin()
     timers = Timers()
     _install(timers)
+    counts = defaultdict(int)
+    _count_solves(counts)
     out = harness.output_dir(NAME) / "runs" / args.variant
-    config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133)
+    if out.exists():  # a resumed run would profile only its remainder
+        raise harness.HarnessError(f"{out} exists: a profile covers a whole run; remove it or "
+                                   "name another --variant")
+    budget = {"newton_iterations": args.newton_iterations} if args.newton_iterations else {}
+    config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133, **budget)
     t0 = time.perf_counter()
     rows = compress(config, CompressionControl(target_pressure=args.target_pressure),
-                    out, comm=comm, progress=False, resume=(out / "run.json").exists())
+                    out, comm=comm, progress=False)
     wall = comm.allreduce(time.perf_counter() - t0, op=MPI.MAX)
     ranks = comm.gather({"own": dict(timers.own), "total": dict(timers.total),
                          "calls": dict(timers.calls), "petsc": _petsc_events()})
@@ -136,11 +165,15 @@ def run(args) -> None:
         "n": args.n, "target_pressure": args.target_pressure, "wall_s": wall,
         "states": len(rows), "newton_iterations": int(sum(r["snes_iterations"] for r in rows)),
         "ranks": comm.size, "compare_with": args.compare_with or None,
+        "newton_budget": config.newton_iterations, "solves": dict(counts),
         # one rank: its own times; several: the slowest rank's per part, and every rank's
         "own": slowest, "total": ranks[0]["total"], "calls": ranks[0]["calls"],
         "petsc": ranks[0]["petsc"], "per_rank": ranks if comm.size > 1 else None,
         "machine": harness.machine()}
-    harness.write_data(NAME, data)
+    # read again: variants profiled at the same time in other processes are kept
+    stored = harness.read_data(NAME, required=False) or {"variants": {}}
+    stored["variants"][args.variant] = data["variants"][args.variant]
+    harness.write_data(NAME, stored)
 
 
 def _per_iteration(v: dict) -> dict:
@@ -205,6 +238,13 @@ def report(args) -> list[Path]:
         rows.append(["not covered (Python, PETSc glue)", f"{rest:.1f}",
                      f"{100 * rest / wall:.1f} %", ""])
         lines += harness.table(["part", "own time (s)", "share", "calls"], rows) + [""]
+        solves = v.get("solves")
+        if solves:
+            lines += [f"Newton budget {v['newton_budget']} iterations per solve phase. Every "
+                      f"solve: {solves['solves']}, {solves['iterations']} Newton iterations "
+                      f"({v['newton_iterations']} in the accepted states' rows); "
+                      f"{solves['failed']} failed, with {solves['failed_iterations']} "
+                      "iterations.", ""]
         sym, num = petsc["MatCholFctrSym"], petsc["MatCholFctrNum"]
         lines += [f"MUMPS (PETSc log): symbolic analysis {sym['time']:.1f} s in "
                   f"{sym['count']} calls, numeric factorisation {num['time']:.1f} s in "
@@ -223,6 +263,8 @@ def report(args) -> list[Path]:
 def options(parser) -> None:
     parser.add_argument("--n", type=int, default=6)
     parser.add_argument("--target-pressure", type=float, default=2.0)
+    parser.add_argument("--newton-iterations", type=int, default=0,
+                        help="Newton iterations per solve phase (default: the package's)")
     parser.add_argument("--variant", default="engine")
     parser.add_argument("--compare-with", default="",
                         help="a one-rank variant of the same engine to set this one beside")

@@ -54,8 +54,7 @@ def run(args) -> None:
         path = OUT / "runs" / name
         if not args.collect_only:
             launch(OUT / "runs", contact_models.N_SIDE, n_omega, seed, contact_models.TARGET,
-                   name=name, extra=[*contact_models.VARIANTS[variant][0],
-                                     "--snapshots", "1.5,1.9,2.1"])
+                   name=name, extra=contact_models.command(variant))
         paths.append(path)
     harness.check_runs(paths)
     for name, path in zip(names, paths, strict=True):

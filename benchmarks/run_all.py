@@ -46,8 +46,8 @@ class Benchmark:
 
 # in the order they run: savings quotes resolution's data, resolution_ensemble reuses the
 # runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots,
-# fixed_barrier the snapshots of contact_models (mu_certificate its data), paper_solver the
-# runs of paper_definitions
+# fixed_barrier the snapshots of contact_models (mu_certificate its data, newton_budget its
+# node-pair runs as the reference), paper_solver the runs of paper_definitions
 BENCHMARKS = (
     Benchmark("solvers", "Solvers side by side", ("solvers.md",), ("solvers.png",)),
     Benchmark("resolution", "Resolution and contact parameters", ("resolution.md",),
@@ -74,6 +74,8 @@ BENCHMARKS = (
     Benchmark("engine", "The engine before and after the speed work", ("engine.md",)),
     Benchmark("contact_models", "Contact models: the barrier as d̂ → 0 beside node pairs",
               ("contact_models.md",), ("contact_models.png", "skin_free.png")),
+    Benchmark("newton_budget", "The Newton budget on a node-pair ensemble",
+              ("newton_budget.md",)),
     Benchmark("rerun", "Campaign runs redone on another CPU and ipctk build", ("rerun.md",)),
     Benchmark("mu_certificate", "Which states need μ's strain step", ("mu_certificate.md",),
               data="contact_models"),

@@ -40,6 +40,9 @@ CORRECTION_MODES = ("fresh", "carried")  # solver.minimiser: the inertia correct
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
+# parameters whose default changed, at the value the runs written before they existed were
+# computed with (a run resumed without them must continue as it began)
+PREDATED = {"newton_iterations": 40}
 
 # named resolutions: the nominal dry surface spacing h₀ (R = 0.6 for all). μ at 18 fixed
 # states of 16 particles (NΩ = 1/133, Π ≈ 2 and 6) against h = 0.025, mean bias and its
@@ -127,7 +130,9 @@ class PackingConfig:
     jitter: float = parameter(0.25, "random site displacement (breaks the grid symmetry)",
                               "rc")
     atol: float = parameter(1e-9, "‖∇E‖₂ accepted as equilibrium", "NkT·dry length")
-    newton_iterations: int = parameter(40, "Newton iterations per solve phase")
+    newton_iterations: int = parameter(
+        100, "Newton iterations per solve phase (a solve that runs out rejects its step, "
+        "which is then halved)")
     polish: str = parameter(
         "plain", "Newton once the energy's round-off hides its decrease: plain (no inertia "
         "correction, residual line search; converges to saddles too) or definite (the "
@@ -161,8 +166,9 @@ class PackingConfig:
 
     @classmethod
     def from_dict(cls, values) -> PackingConfig:
-        """The config of a saved run (``run.json``); parameters it predates get defaults."""
-        return from_dict(cls, values, "packing parameters")
+        """The config of a saved run (``run.json``); parameters it predates get the value it
+        was computed with (:data:`PREDATED`), or else their default."""
+        return from_dict(cls, {**PREDATED, **values}, "packing parameters")
 
     # -- derived ---------------------------------------------------------------------------
     @property

@@ -106,11 +106,14 @@ class StepModel:
 
 class Recorder:
     def __init__(self, rows):
-        self.rows, self.accepted = rows, []
+        self.rows, self.accepted, self.rejected = rows, [], []
         self.tangent = None  # no predictor: the affine start
 
     def accept(self, result, negative, iterations, wall, next_delta, step, rearranged=False):
         self.accepted.append((step, rearranged, next_delta))
+
+    def reject(self, reason, iterations, next_delta):
+        self.rejected.append((reason, iterations, next_delta))
 
     def say(self, *args):
         pass
@@ -145,6 +148,7 @@ def test_a_failure_at_the_end_of_a_branch_is_relaxed_through_as_a_rearrangement(
                                         {False: (False, 40), True: (True, 200)},
                                         long_tried=True)
     assert outcome == ("rejected", True) and tried == [False] and ctl.delta == 1e-4
+    assert rec.rejected == [(-6, 40, 1e-4)]  # the work spent, counted
 
 
 def test_a_failure_of_a_large_step_cuts_it_without_a_long_relaxation(monkeypatch):
@@ -152,7 +156,7 @@ def test_a_failure_of_a_large_step_cuts_it_without_a_long_relaxation(monkeypatch
     outcome, tried, model, ctl, rec = _step(monkeypatch, c, 0.01,
                                             {False: (False, 40), True: (True, 200)})
     assert outcome == ("rejected", False) and tried == [False]
-    assert ctl.delta == 0.005 and not rec.accepted
+    assert ctl.delta == 0.005 and not rec.accepted and rec.rejected == [(-6, 40, 0.005)]
     assert np.array_equal(model.box, [10.0, 10.0])  # the last accepted state is restored
     # and a failure that halves below min_step ends the run
     outcome, *_ = _step(monkeypatch, c, 1.5e-4, {False: (False, 40), True: (False, 400)},

@@ -10,7 +10,7 @@ from mpi4py import MPI
 
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.protocols.compression import CompressionControl, compress
-from hydrogel_dolfinx.storage.rundir import RunFileError, read_table
+from hydrogel_dolfinx.storage.rundir import RunDirectory, RunFileError, read_table
 
 CONFIG = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1)
 SHORT = CompressionControl(target_pressure=None, target_phi=1.1, shear_eps=None)
@@ -54,6 +54,20 @@ def test_a_finished_run_extends_to_a_higher_target(run):
     assert info["extended"][0]["from"]["control"]["target_phi"] == 1.1
 
 
+def test_counters_in_run_json_add_up_over_resumes(run):
+    # the rejected steps' work: totals over every invocation of the run
+    def counts():
+        info = json.loads((run / "run.json").read_text())
+        return info.get("rejected_steps", 0), info.get("rejected_iterations", 0)
+
+    steps, iterations = counts()
+    for _ in range(2):
+        d = RunDirectory(run, table="compression", config=CONFIG, control=SHORT, resume=True,
+                         comm=MPI.COMM_SELF)
+        d.add_to_json(rejected_steps=1, rejected_iterations=40)
+    assert counts() == (steps + 2, iterations + 80)
+
+
 def test_parameters_that_change_states_are_refused_on_resume(run):
     other = CompressionControl(target_pressure=None, target_phi=1.2, shear_eps=None, step=0.02)
     with pytest.raises(ValueError, match=r"--step \(saved 0.01, given 0.02\)"):
@@ -74,7 +88,13 @@ def test_a_run_written_before_newer_parameters_resumes(run):
     for key in ("rearrangement_steps", "rearrangement_iterations"):
         del info["parameters"]["control"][key]
     (run / "run.json").write_text(json.dumps(info))
-    rows = _run(run, resume=True)
+    # before the Newton budget was a parameter, runs had 40 iterations per phase: resumed with
+    # today's default they would continue differently, so that is refused, naming it
+    with pytest.raises(ValueError, match=r"--newton-iterations \(saved 40, given 100\)"):
+        _run(run, resume=True)
+    as_before = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1,
+                              newton_iterations=40)
+    rows = compress(as_before, SHORT, run, comm=MPI.COMM_SELF, progress=False, resume=True)
     assert rows[-1]["phi"] >= 1.1
 
 

@@ -130,6 +130,13 @@ class Recorder:
         self.say(_format_row(row))
         return row
 
+    def reject(self, reason, iterations: int, next_delta: float) -> None:
+        """Count a rejected step in run.json and log it: its iterations are spent, but belong
+        to no row."""
+        self.run.add_to_json(rejected_steps=1, rejected_iterations=iterations)
+        self.say(f"  step rejected (reason {reason}, {iterations} Newton iterations); "
+                 f"δ → {next_delta:.3g}")
+
     def _shear(self, row: dict) -> dict:
         c = self.control
         measure = c.shear_eps is not None and row["pressure"] >= c.shear_min_pressure
@@ -223,8 +230,7 @@ def _compression_step(model, controller: StepController, recorder: Recorder,
     if not ok:
         model.set_state(u_prev, box_prev)
         alive = controller.reject(step)
-        recorder.say(f"  step rejected (reason {getattr(result, 'reason', 'domain')}); "
-                     f"δ → {controller.delta:.3g}")
+        recorder.reject(getattr(result, "reason", "domain"), iterations, controller.delta)
         return ("rejected" if alive else "failed"), long_tried
     next_delta = controller.accept(iterations, rearranged)
     recorder.accept(result, negative, iterations, time.perf_counter() - t0, next_delta, step,

@@ -177,6 +177,14 @@ class RunDirectory:
             data.update(fields)
             self.write_json(data)
 
+    def add_to_json(self, **counts: int) -> None:
+        """Add to counters of run.json (0 where absent): totals over every invocation of the
+        run, resumes included."""
+        if self.comm.rank == 0:
+            data = self.read_json()
+            data.update({k: data.get(k, 0) + v for k, v in counts.items()})
+            self.write_json(data)
+
     # -- table and checkpoint --------------------------------------------------------------------
     def _table_rows(self) -> int:
         try:
