@@ -176,10 +176,18 @@ def run(args) -> None:
     harness.write_data(NAME, stored)
 
 
+def _iterations(v: dict) -> tuple[int, str]:
+    """The Newton iterations the wall time paid for: every solve's where they were counted
+    (variants profiled since), else the accepted states' rows; and which."""
+    if v.get("solves"):
+        return max(v["solves"]["iterations"], 1), "every solve's"
+    return max(v["newton_iterations"], 1), "the rows'"
+
+
 def _per_iteration(v: dict) -> dict:
     """Own time per Newton iteration of every part (the slowest rank's), and the rest; the
     rigid-disk stage, done once before any Newton iteration, is left out."""
-    its = max(v["newton_iterations"], 1)
+    its = _iterations(v)[0]
     out = {label: v["own"].get(label, 0.0) / its for label, _, _ in PARTS if label != ONCE}
     out["not covered (Python, PETSc glue)"] = (v["wall_s"] - sum(v["own"].values())) / its
     return out
@@ -221,7 +229,7 @@ def report(args) -> list[Path]:
              "→ Π target, μ at every state); own time of each part, children removed.", ""]
     for name, v in data["variants"].items():
         wall = v["wall_s"]
-        its = max(v["newton_iterations"], 1)
+        its, counted = _iterations(v)
         petsc = v["petsc"]
         ranks = v.get("ranks", 1)
         on = (f"{ranks} ranks (slowest rank per part), " if ranks > 1 else "") + \
@@ -250,7 +258,7 @@ def report(args) -> list[Path]:
                   f"{sym['count']} calls, numeric factorisation {num['time']:.1f} s in "
                   f"{num['count']} calls ({1e3 * num['time'] / max(num['count'], 1):.0f} ms "
                   f"each), triangular solves {petsc['MatSolve']['time']:.1f} s. Per Newton "
-                  f"iteration: {1e3 * wall / its:.0f} ms in all, of which "
+                  f"iteration ({counted}): {1e3 * wall / its:.0f} ms in all, of which "
                   f"{1e3 * (sym['time'] + num['time']) / its:.0f} ms factorisation"
                   + (" (rank 0)." if ranks > 1 else "."), ""]
         base = v.get("compare_with")
