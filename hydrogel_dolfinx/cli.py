@@ -212,7 +212,7 @@ def _run_compress(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
     from hydrogel_dolfinx.parameters import ParameterError, option
-    from hydrogel_dolfinx.protocols.compression import compress
+    from hydrogel_dolfinx.protocols.compression import CompressionStopped, compress
     from hydrogel_dolfinx.storage.rundir import RunFileError
 
     config, control = _parameters(args)
@@ -227,6 +227,11 @@ def _run_compress(args: argparse.Namespace) -> int:
         raise UsageError(f"{option(err.parameter)}: {err.detail}") from None
     except (ValueError, RunFileError) as err:  # --out/--resume conflicts, damaged run files
         raise UsageError(str(err)) from None
+    except CompressionStopped as err:  # a result: say where, not a traceback
+        if comm.rank == 0:
+            print(f"{PROG}: {err}; the states up to there are in {args.out / 'compression.csv'}"
+                  f" and the reason in {args.out / 'run.json'}", file=sys.stderr)
+        return 1
     if comm.rank == 0:
         from hydrogel_dolfinx.plots.curves import pressure_phi_figure
 

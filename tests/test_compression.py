@@ -1,6 +1,7 @@
 """Compression protocol: Π(φ) against the monolith, resume after a kill, MPI, bad input."""
 
 import csv
+import json
 import os
 import signal
 import subprocess
@@ -274,6 +275,20 @@ def test_no_shear_compresses_without_measuring_mu(tmp_path, capsys):
     assert len(rows) > 2 and float(rows[-1]["phi"]) >= 1.1
     assert all(np.isnan(float(r["mu_linear"])) and np.isnan(float(r["mu_step"])) for r in rows)
     assert all(float(r["shear_wall_s"]) == 0.0 for r in rows)
+
+
+def test_a_run_that_stops_short_says_where_without_a_traceback(tmp_path, capsys):
+    from hydrogel_dolfinx.cli import main
+
+    out = tmp_path / "run"
+    argv = ["compress", "--n", "2", "--seed", "2", "--n-omega", "1/20", "--target-phi", "1.1",
+            "--max-steps", "1", "--out", str(out), "--quiet", "--no-progress",
+            "--snapshots", "", "--no-shear"]
+    assert main(argv) == 1
+    err = capsys.readouterr().err
+    assert "compression stopped: max_steps at φ = " in err and "Traceback" not in err
+    assert json.loads((out / "run.json").read_text())["status"] == "stopped: max_steps"
+    assert len(_read(out / "compression.csv")) == 2  # the states reached are kept
 
 
 @pytest.mark.slow

@@ -39,7 +39,13 @@ from hydrogel_dolfinx.solver.items import DomainError
 from hydrogel_dolfinx.storage.paraview import FieldWriter
 from hydrogel_dolfinx.storage.rundir import RunDirectory
 
-__all__ = ["CompressionControl", "Recorder", "compress", "snapshot_name", "snapshots_at"]
+__all__ = ["CompressionControl", "CompressionStopped", "Recorder", "compress", "snapshot_name",
+           "snapshots_at"]
+
+
+class CompressionStopped(RuntimeError):
+    """A run that ended short of its target, with the reason recorded in its run.json (the
+    branch of equilibria ended, or max_steps): a result, not a crash."""
 
 
 def snapshot_name(phi: float) -> str:
@@ -198,7 +204,7 @@ def _first_state(model, control, run, recorder, delta: float) -> None:
         ok, result, negative, more = _minimum(model, control, long=True)
         iterations += more
     if not ok:
-        raise RuntimeError(f"first state past jamming did not converge: {result}")
+        raise CompressionStopped(f"first state past jamming did not converge: {result}")
     recorder.accept(result, negative, iterations, time.perf_counter() - t0, delta, 0.0)
 
 
@@ -297,7 +303,8 @@ def compress(config: PackingConfig, control: CompressionControl, out, *, resume:
         model.close(release=sys.exc_info()[0] is None)  # no collective after an exception
     run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))
     if status != "completed":
-        raise RuntimeError(f"compression {status} at φ = {rows[-1]['phi']:.4f}")
+        raise CompressionStopped(f"compression {status} at φ = {rows[-1]['phi']:.4f}, "
+                                 f"Π = {rows[-1]['pressure']:.4g} NkT")
     return rows
 
 
