@@ -13,9 +13,9 @@ the same load):
   fresh``) against the last one carried, shrunk, into the next (``carried``), on the same run
   with node pairs and with the smooth barrier (d̂ = 0.03).
 * **budget**: 40 Newton iterations per solve phase against 100 (``--newton-iterations``), with
-  node pairs and with the smooth barrier. A solve that runs out of iterations rejects its step
-  and the step is halved, so near jamming the budget decides how many iterations are spent on
-  steps that no row records.
+  node pairs, with the smooth barrier, and with node pairs and the carried correction. A solve
+  that runs out of iterations rejects its step and the step is halved, so near jamming the
+  budget decides how many iterations are spent on steps that no row records.
 * **μ certificate**: whether starting μ's strain step from the linear response (today) picks
   the same tangent states as starting it from the affine map (before): both routes, both
   starts, at every state of the predictor run.
@@ -45,6 +45,7 @@ BASELINE = "baafa6b"
 COMMAND = ["compress", "--n", "4", "--seed", "1", "--n-omega", "1/133", "--target-pressure",
            "4", "--no-progress"]  # not --quiet: the log counts the rejected steps
 SMOOTH = ["--contact", "smooth-barrier", "--barrier-width", "0.03"]
+CARRIED = ["--correction", "carried"]
 PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options), (...))
     "engine": (("baseline", "baseline", []), ("package", "package", [])),
     "predictor": (("affine", "package", ["--predictor", "affine"]),
@@ -59,6 +60,9 @@ PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options
     "budget (smooth barrier)": (
         ("smooth_budget_40", "package", [*SMOOTH, "--newton-iterations", "40"]),
         ("smooth_budget_100", "package", [*SMOOTH, "--newton-iterations", "100"])),
+    "budget (carried correction)": (
+        ("carried_budget_40", "package", [*CARRIED, "--newton-iterations", "40"]),
+        ("carried_budget_100", "package", [*CARRIED, "--newton-iterations", "100"])),
 }
 # the rejection line of the log; older logs do not give the iterations
 REJECTED = re.compile(r"step rejected \(reason [^,)]*, (\d+) Newton iterations\)")
