@@ -70,16 +70,11 @@ def _reference() -> dict:
             if r.get("variant") == "node_pair"}
 
 
-def _with_tangent_pressure(runs: list[dict]) -> list[dict]:
-    """The runs with a column ``pressure_of_tangent``: Π at the tangent states (the states
-    μ's bins average over), NaN elsewhere."""
-    out = []
-    for r in runsets.with_rows(runs):
-        c = runsets.arrays(r)
-        keep = harness.tangent(c["mu_linear"], c["mu_step"])
-        out.append({**r, "columns": {**r["columns"], "pressure_of_tangent": np.where(
-            keep, c["pressure"], np.nan).tolist()}})
-    return out
+def _mean_pressure(runs: list[dict], edges: np.ndarray) -> list[float]:
+    """Per Π bin, the mean Π of the tangent states (those μ's bins average over)."""
+    P, _ = runsets.states(runs, "mu_linear")
+    return [float(P[(P >= lo) & (P < hi)].mean()) if ((P >= lo) & (P < hi)).any()
+            else float("nan") for lo, hi in zip(edges[:-1], edges[1:], strict=True)]
 
 
 def _summary(runs: list[dict], rejected: bool) -> list:
@@ -117,8 +112,7 @@ def report(args) -> list[Path]:
         rows = []
         # where μ rises steeply within a bin (near jamming) its mean follows where the states
         # lie in the bin: their mean Π, beside
-        where = [runsets.binned(r, "pressure_of_tangent", edges) for r in (
-            _with_tangent_pressure(old), _with_tangent_pressure(new))]
+        where = [_mean_pressure(r, edges) for r in (old, new)]
         for lo, hi, a, b, pa, pb in zip(edges[:-1], edges[1:],
                                         runsets.binned(old, "mu_linear", edges),
                                         runsets.binned(new, "mu_linear", edges), *where,
@@ -129,7 +123,7 @@ def report(args) -> list[Path]:
                 diff = f"{b[0] - a[0]:+.4f} ± {se:.4f} ({(b[0] - a[0]) / se:+.1f} s.e.)"
             rows.append([f"{lo:g}–{hi:g}", *(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—"
                                              for m, s, n in (a, b)), diff,
-                         f"{pa[0]:.2f} / {pb[0]:.2f}" if pa[2] and pb[2] else "—"])
+                         f"{pa:.2f} / {pb:.2f}" if np.isfinite(pa + pb) else "—"])
         mu_lines += [f"### μ(Π), NΩ = {n_omega}", "",
                      f"Seeds {', '.join(map(str, seeds))}; tangent states. Near jamming μ "
                      "rises steeply within a bin, so a bin's mean follows where its states lie "

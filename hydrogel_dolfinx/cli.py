@@ -229,8 +229,8 @@ def _run_compress(args: argparse.Namespace) -> int:
         raise UsageError(str(err)) from None
     except CompressionStopped as err:  # a result: say where, not a traceback
         if comm.rank == 0:
-            print(f"{PROG}: {err}; the states up to there are in {args.out / 'compression.csv'}"
-                  f" and the reason in {args.out / 'run.json'}", file=sys.stderr)
+            print(f"{PROG}: {err} (the reason is in {args.out / 'run.json'}, the states "
+                  f"reached, if any, in {args.out / 'compression.csv'})", file=sys.stderr)
         return 1
     if comm.rank == 0:
         from hydrogel_dolfinx.plots.curves import pressure_phi_figure
