@@ -21,7 +21,9 @@ one μ figure measured the same way at every N (and the per-μ exponent fitted o
 
 Raw results: ``benchmarks/data/scaling.json`` (per run: status, dofs, peak memory, the
 per-state columns the figures are computed from, and the μ timing on its last state);
-the report is made from it alone.
+the report is made from it, and compares it with ``benchmarks/data/scaling_budget40.json``:
+the same runs measured by the engine with a Newton budget of 40 iterations per solve phase
+(before the default became 100, and before each rank computed only its own node-pair rows).
 """
 
 from __future__ import annotations
@@ -133,10 +135,13 @@ def collect(path: Path) -> dict:
     run = load_run(path)
     proc = path / "process.json"
     mu = path / "mu_timing.json"
+    process = json.loads(proc.read_text()) if proc.exists() else {}
     return {"status": run["status"], "dofs": run["info"]["mesh"]["dofs"],
             "surface_nodes": run["info"]["mesh"]["surface_nodes"],
-            "peak_rss_MB_per_rank": json.loads(proc.read_text()).get("peak_rss_MB_per_rank")
-            if proc.exists() else None,
+            "peak_rss_MB_per_rank": process.get("peak_rss_MB_per_rank"),
+            # the whole process: mesh, compilation and rejected trial steps included
+            "process_wall_s": process.get("wall_s"),
+            "rejected_steps": run["info"].get("rejected_steps", 0),
             "columns": {k: run["columns"][k] for k in COLUMNS},
             "mu_timing": json.loads(mu.read_text()) if mu.exists() else None}
 
@@ -195,6 +200,9 @@ def measure(run: dict, window: int | None = None) -> dict:
         # all accepted states, row 0 and μ included (rejected trial steps are not in the table)
         "run_s": float(np.nansum(c["wall_s"]) + np.nansum(c["shear_wall_s"])),
         "peak_rss_MB_per_rank": harness.num(run["peak_rss_MB_per_rank"]),
+        "total_its": int(np.nansum(c["snes_iterations"])),  # the first state's too
+        "process_s": harness.num(run.get("process_wall_s")),  # not in the earliest records
+        "rejected": run.get("rejected_steps"),
     }
 
 
@@ -240,15 +248,19 @@ HEAD = ["N", "ranks", "dofs", "states", "Π reached", "s/equilibrium", "SNES its
 def _every_state(runs: dict, first: dict, rows: dict) -> list[str]:
     table = []
     for (n, p), r in rows.items():
+        process = f"{r['process_s']:.0f}" if np.isfinite(r["process_s"]) else ""
         table.append([*_row(n, p, r), r["status"], f"{r['first_s']:.0f} ({r['first_its']})",
-                      f"{r['run_s']:.0f}", f"{r['peak_rss_MB_per_rank']:.0f}"])
+                      f"{r['run_s']:.0f}", process,
+                      "" if r["rejected"] is None else r["rejected"],
+                      f"{r['peak_rss_MB_per_rank']:.0f}"])
     for key, run in runs.items():
         if key not in rows:  # stopped before its first compression state
             r = first.get(key)
             note = f"{r['first_s']:.0f} ({r['first_its']})" if r else "not finished"
             peak = f"{r['peak_rss_MB_per_rank']:.0f}" if r else ""
             table.append([key[0] ** 2, key[1], run["dofs"], 0, "", "", "", "", "",
-                          f"{run['status']}: no compression state yet", note, "", peak])
+                          f"{run['status']}: no compression state yet", note, "", "", "",
+                          peak])
     # only finished runs enter this fit: an interrupted one may have run beside other jobs
     serial = {n: r for (n, p), r in rows.items() if p == 1 and r["status"] == "completed"}
     # time per SNES iteration hardly depends on the path, so unfinished runs count here
@@ -257,7 +269,10 @@ def _every_state(runs: dict, first: dict, rows: dict) -> list[str]:
                              [r["s_per_iteration"] for r in every.values()])
     return ["### Every state of each run", "",
             *harness.table([*HEAD, "status", "first state: s (its)", "accepted states (s)",
-                            "peak RSS/rank (MB)"], table), "",
+                            "process (s)", "rejected steps", "peak RSS/rank (MB)"], table),
+            "", "Accepted states: the time in the table's rows (μ included); process: the "
+            "whole process over its segments (mesh, compilation and rejected trial steps "
+            "too; blank where not recorded).", "",
             f"Fitted exponents (time ∝ dofs^b; serial completed runs, N = "
             f"{', '.join(str(n * n) for n in serial)}): {_fits(serial)}.",
             f"Per SNES iteration over every serial run, finished or not (N = "
@@ -342,6 +357,57 @@ def _mu_section(runs: dict, first: dict, sizes) -> list[str]:
     return lines
 
 
+BEFORE = "scaling_budget40"
+
+
+def _before_section(runs: dict, rows: dict) -> list[str]:
+    """Each (N, ranks) of the earlier engine's data beside today's: what changed per run."""
+    old = harness.read_data(BEFORE, required=False)
+    if old is None:
+        return []
+    then = {(r["n"], r["ranks"]): measure(r) for r in old["runs"].values()}
+    table = []
+    for key in sorted(set(then) & set(rows)):
+        a, b = then[key], rows[key]
+        whole = (f"{a['run_s']:.0f} → {b['run_s']:.0f} ({a['run_s'] / b['run_s']:.2f}×)"
+                 if a["status"] == b["status"] == "completed" else
+                 f"{a['run_s']:.0f} ({a['status']}) → {b['run_s']:.0f} ({b['status']})")
+        table.append([key[0] ** 2, key[1], f"{a['states']} → {b['states']}",
+                      f"{a['total_its']} → {b['total_its']}",
+                      f"{a['its_per_equilibrium']:.3g} → {b['its_per_equilibrium']:.3g}",
+                      f"{a['s_per_iteration']:.3g} → {b['s_per_iteration']:.3g}",
+                      f"{a['s_per_equilibrium']:.3g} → {b['s_per_equilibrium']:.3g}", whole])
+    if not table:
+        return []
+
+    # exponents over the serial runs completed in both data sets, so both fit the same N
+    done = [n for (n, p) in sorted(set(then) & set(rows)) if p == 1
+            and then[(n, 1)]["status"] == rows[(n, 1)]["status"] == "completed"]
+    machine = {n: rows[(n, 1)]["s_per_iteration"] / then[(n, 1)]["s_per_iteration"]
+               for (n, p) in sorted(set(then) & set(rows)) if p == 1}
+    fit_lines = [f"One-rank s/iteration now against then (the machine): "
+                 f"{', '.join(f'{v:.2f} (N = {n * n})' for n, v in machine.items())}."
+                 ] if machine else []
+    fit_lines += [f"Fitted exponents over the serial runs both completed (N = "
+                 f"{', '.join(str(n * n) for n in done)}): then "
+                 f"{_fits({n: then[(n, 1)] for n in done}, mu=False)}; now "
+                 f"{_fits({n: rows[(n, 1)] for n in done}, mu=False)}."] if len(done) > 1 else []
+    return ["", "### Against the engine with a Newton budget of 40", "",
+            f"The same runs in `benchmarks/data/{BEFORE}.json` (measured on "
+            f"{harness.machines_line(old)}): Newton budget 40 per solve phase, every rank "
+            "computing the node-pair stiffness of every pair. Each cell: then → now; the last "
+            "column is the time of the accepted states, the first state and μ included, "
+            "rejected trial steps not (they are not in the tables). States and iterations do "
+            "not depend on the machine; times do: on one rank an iteration does the same work "
+            "in both engines, so the one-rank s/iteration ratio is the machine's speed on the "
+            "two days, and it divides every time ratio before that ratio says anything about "
+            "the engine.", "",
+            *harness.table(["N", "ranks", "states", "SNES its (accepted states)",
+                            "SNES its/equilibrium", "s/iteration",
+                            "s/equilibrium (median)", "accepted states (s)"], table), "",
+            *fit_lines]
+
+
 def report(args) -> list:
     data = harness.read_data(NAME)
     runs = {(r["n"], r["ranks"]): r for r in data["runs"].values()}
@@ -356,7 +422,7 @@ def report(args) -> list:
              f"machine {m['node']} ({m['arch']}, {m['cores']} cores). Medians over the "
              "compression states; s/iteration = total step time / total SNES iterations.", "",
              *_every_state(runs, first, rows), *window, *_speedups(runs, rows, sizes),
-             *_mu_section(runs, first, sizes)]
+             *_mu_section(runs, first, sizes), *_before_section(runs, rows)]
     return [harness.write_report(OUT / f"{NAME}.md", lines, args.force), figure(win)]
 
 
