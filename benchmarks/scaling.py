@@ -279,12 +279,19 @@ def _every_state(runs: dict, first: dict, rows: dict) -> list[str]:
             f"{', '.join(str(n * n) for n in every)}): b = {b:.2f}."]
 
 
+WINDOW_MIN = 10  # states a run needs to enter the common window
+
+
 def _window(runs: dict, rows: dict) -> tuple[list[str], dict]:
-    """The first K compression states of every run (K: the shortest run's count)."""
-    window = min((r["states"] for r in rows.values()), default=0)
+    """The first K compression states of every run with at least WINDOW_MIN of them (K: the
+    shortest such run's count). A run stopped by its time budget a few states past jamming
+    would otherwise shrink the window to those states, which hold no μ (none below
+    Π = 0.01) and are the rearrangements that cost most at every N."""
+    short = {k: r for k, r in rows.items() if r["states"] < WINDOW_MIN}
+    window = min((r["states"] for k, r in rows.items() if k not in short), default=0)
     if window == 0:
         return [], {}
-    win = {k: measure(runs[k], window) for k in rows}
+    win = {k: measure(runs[k], window) for k in rows if k not in short}
     serial = {n: r for (n, p), r in win.items() if p == 1}
     # μ is measured only above Π = 0.01 (a rigid packing): in a short window it rests on
     # one or two early states, or none, so it is fitted over complete runs only
@@ -292,7 +299,10 @@ def _window(runs: dict, rows: dict) -> tuple[list[str], dict]:
             else "### The first compression state of every run", "",
             *harness.table(HEAD, [_row(n, p, r) for (n, p), r in win.items()]), "",
             f"Fitted exponents over this window (serial, N = "
-            f"{', '.join(str(n * n) for n in serial)}): {_fits(serial, mu=False)}."], win
+            f"{', '.join(str(n * n) for n in serial)}): {_fits(serial, mu=False)}.",
+            *([f"Left out (fewer than {WINDOW_MIN} states): "
+               + ", ".join(f"N = {n * n} on {p} rank{'s' * (p > 1)} ({r['states']})"
+                           for (n, p), r in short.items()) + "."] if short else [])], win
 
 
 def _speedups(runs: dict, rows: dict, sizes) -> list[str]:
@@ -304,9 +314,11 @@ def _speedups(runs: dict, rows: dict, sizes) -> list[str]:
             both = all(rows[(n, q)]["status"] == "completed" for q in (1, 2))
             run = (f"; whole run {rows[(n, 1)]['run_s'] / rows[(n, 2)]['run_s']:.2f}"
                    if both else "")
-            lines.append(f"2-rank speed-up at N = {n * n}: over the {k} state{'s' * (k != 1)} "
-                         f"both runs share {per_state:.2f} (time), {per_it:.2f} (per SNES "
-                         f"iteration); per SNES iteration over every state {whole:.2f}{run}.")
+            shared = (f"over the {k} state{'s' * (k != 1)} both runs share {per_state:.2f} "
+                      f"(time), {per_it:.2f} (per SNES iteration); " if k else
+                      "no compression state on the same path in both runs; ")
+            lines.append(f"2-rank speed-up at N = {n * n}: {shared}per SNES iteration over "
+                         f"every state {whole:.2f}{run}.")
     return lines
 
 
@@ -398,10 +410,12 @@ def _before_section(runs: dict, rows: dict) -> list[str]:
             "computing the node-pair stiffness of every pair. Each cell: then → now; the last "
             "column is the time of the accepted states, the first state and μ included, "
             "rejected trial steps not (they are not in the tables). States and iterations do "
-            "not depend on the machine; times do: on one rank an iteration does the same work "
-            "in both engines, so the one-rank s/iteration ratio is the machine's speed on the "
-            "two days, and it divides every time ratio before that ratio says anything about "
-            "the engine.", "",
+            "not depend on the machine; times do. On one rank the two engines do the same "
+            "work per iteration of the same path, but the budget changes the path (which "
+            "steps are halved, hence which states, line-search evaluations and contact pairs "
+            "there are), so the one-rank s/iteration ratio mixes the two days' machine speed "
+            "with the path: where it differs between sizes, no time ratio of this table "
+            "measures the engine alone.", "",
             *harness.table(["N", "ranks", "states", "SNES its (accepted states)",
                             "SNES its/equilibrium", "s/iteration",
                             "s/equilibrium (median)", "accepted states (s)"], table), "",
