@@ -395,11 +395,11 @@ def _before_section(runs: dict, rows: dict) -> list[str]:
     # exponents over the serial runs completed in both data sets, so both fit the same N
     done = [n for (n, p) in sorted(set(then) & set(rows)) if p == 1
             and then[(n, 1)]["status"] == rows[(n, 1)]["status"] == "completed"]
-    machine = {n: rows[(n, 1)]["s_per_iteration"] / then[(n, 1)]["s_per_iteration"]
+    ratio = {n: rows[(n, 1)]["s_per_iteration"] / then[(n, 1)]["s_per_iteration"]
                for (n, p) in sorted(set(then) & set(rows)) if p == 1}
-    fit_lines = [f"One-rank s/iteration now against then (the machine): "
-                 f"{', '.join(f'{v:.2f} (N = {n * n})' for n, v in machine.items())}."
-                 ] if machine else []
+    fit_lines = [f"One-rank s/iteration now against then (machine and path together): "
+                 f"{', '.join(f'{v:.2f} (N = {n * n})' for n, v in ratio.items())}."
+                 ] if ratio else []
     fit_lines += [f"Fitted exponents over the serial runs both completed (N = "
                  f"{', '.join(str(n * n) for n in done)}): then "
                  f"{_fits({n: then[(n, 1)] for n in done}, mu=False)}; now "
