@@ -316,6 +316,8 @@ def _part(text: str) -> tuple[int, int]:
 def _run_ensemble(args: argparse.Namespace) -> int:
     from mpi4py import MPI
 
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.parameters import ParameterError, option, values_from
     from hydrogel_dolfinx.protocols.ensemble import members, run_members
 
     seeds = parse_seeds(args.seeds)
@@ -324,13 +326,20 @@ def _run_ensemble(args: argparse.Namespace) -> int:
         if not v > 0:
             raise UsageError(f"--n-omega: NΩ must be > 0, got {t!r}")
     args.n_omega, args.seed = n_omegas[0][0], None
-    config, control = _parameters(args)
+    _, control = _parameters(args)  # the first NΩ checked with the control
     if not args.bin_width > 0:
         raise UsageError("--bin-width: must be > 0")
     comm = MPI.COMM_WORLD
     if args.ranks_per_run < 1 or comm.size % args.ranks_per_run:
         raise UsageError(f"--ranks-per-run: must divide the {comm.size} ranks")
-    todo = members(config, n_omegas, seeds, args.out)
+    given = values_from(args, PackingConfig)
+    for text, value in n_omegas:  # each NΩ derives its own mesh: every one checked up front
+        try:
+            PackingConfig(**{**given, "n_omega": value})
+        except ParameterError as err:
+            raise UsageError(f"{option(err.parameter)} (with --n-omega {text}): "
+                             f"{err.detail}") from None
+    todo = members(given, n_omegas, seeds, args.out)
     if not args.report_only:
         run_members(todo, control, comm, args.ranks_per_run, _part(args.part),
                     say=lambda line: print(line, flush=True))

@@ -49,7 +49,6 @@ def test_groups_of_ranks_give_the_rows_of_serial_runs(tmp_path_factory):
 
     from mpi4py import MPI
 
-    from hydrogel_dolfinx.config import PackingConfig
     from hydrogel_dolfinx.protocols.compression import compress
     from hydrogel_dolfinx.protocols.ensemble import members, run_members
     from hydrogel_dolfinx.protocols.stepping import CompressionControl
@@ -57,9 +56,9 @@ def test_groups_of_ranks_give_the_rows_of_serial_runs(tmp_path_factory):
 
     comm = MPI.COMM_WORLD
     base = Path(comm.bcast(str(tmp_path_factory.mktemp("ens")) if comm.rank == 0 else None))
-    config = PackingConfig(n=2, n_omega=1 / 20, surface_spacing=0.1)
     control = CompressionControl(target_pressure=None, target_phi=1.1, shear_eps=None)
-    todo = members(config, [("1/20", 1 / 20)], [1, 2], base / "groups")
+    todo = members({"n": 2, "surface_spacing": 0.1}, [("1/20", 1 / 20)], [1, 2],
+                   base / "groups")
     status = run_members(todo, control, comm, ranks_per_run=1)
     assert set(status.values()) == {"completed"} and len(status) == 2
     checked = "ok"
@@ -85,17 +84,46 @@ def test_members_and_bad_group_sizes():
 
     from mpi4py import MPI
 
-    from hydrogel_dolfinx.config import PackingConfig
     from hydrogel_dolfinx.protocols.ensemble import members, run_members
     from hydrogel_dolfinx.protocols.stepping import CompressionControl
 
-    todo = members(PackingConfig(n=2), [("1/20", 0.05), ("1/133", 1 / 133)], [3, 4],
-                   Path("out"))
+    todo = members({"n": 2}, [("1/20", 0.05), ("1/133", 1 / 133)], [3, 4], Path("out"))
     assert [(m.config.seed, m.config.n_omega) for m in todo] == [
         (3, 0.05), (3, 1 / 133), (4, 0.05), (4, 1 / 133)]
     assert todo[1].path == Path("out/n2_nomega1_133_seed3")
     with pytest.raises(ValueError, match="ranks_per_run"):
         run_members(todo, CompressionControl(), MPI.COMM_SELF, ranks_per_run=2)
+
+
+@pytest.mark.parametrize("order", [1, -1])
+def test_each_member_derives_its_own_mesh(order):
+    """The surface spacing the user left unset follows each member's swelling, in any order
+    of the NΩ list: 1/754 needs h = R/(2√J0) < 0.07, the others keep the preset's 0.07."""
+    from pathlib import Path
+
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.protocols.ensemble import members
+
+    listed = [("1/20", 1 / 20), ("1/754", 1 / 754)][::order]
+    got = {m.config.n_omega: m.config for m in members({"n": 2}, listed, [1], Path("o"))}
+    for value in (1 / 20, 1 / 754):
+        alone = PackingConfig(n=2, n_omega=value)
+        assert (got[value].surface_spacing, got[value].contact_range) == (
+            alone.surface_spacing, alone.contact_range)
+    assert got[1 / 20].surface_spacing == 0.07 > got[1 / 754].surface_spacing
+
+
+def test_ensemble_command_checks_every_n_omega_before_any_run(tmp_path, capsys):
+    # R/h = 6 spans two swollen spacings for 1/20 but not for 1/754: named, with its NΩ
+    from hydrogel_dolfinx.cli import main
+
+    with pytest.raises(SystemExit) as exit_:
+        main(["ensemble", "--n", "2", "--seeds", "1", "--n-omega", "1/20,1/754",
+              "--contact-range", "6", "--out", str(tmp_path / "ens")])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert "--contact-range (with --n-omega 1/754)" in err
+    assert not (tmp_path / "ens").exists()
 
 
 @pytest.mark.parametrize("status,redone", [("completed", False), ("failed: step below min_step",

@@ -17,14 +17,13 @@ process (what the benchmarks use for their source runs).
 
 from __future__ import annotations
 
-import dataclasses
 import gc
 import json
 import os
 import subprocess
 import sys
 import uuid
-from collections.abc import Iterable, Sequence
+from collections.abc import Iterable, Mapping, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -46,13 +45,25 @@ class Member:
     path: Path
 
 
-def members(config, n_omegas: Sequence[tuple[str, float]], seeds: Sequence[int], out: Path
-            ) -> list[Member]:
-    """Seed-major (an interrupted ensemble still covers every NΩ): ``config`` with each
-    ``(text, NΩ)`` and seed; directories named after n, NΩ as typed and the seed."""
-    return [Member(dataclasses.replace(config, n_omega=value, seed=seed),
-                   run_dir(out, config.n, text, seed))
-            for seed in seeds for text, value in n_omegas]
+def members(given: Mapping[str, object], n_omegas: Sequence[tuple[str, float]],
+            seeds: Sequence[int], out: Path) -> list[Member]:
+    """Seed-major (an interrupted ensemble still covers every NΩ): a PackingConfig of the
+    ``given`` parameters with each ``(text, NΩ)`` and seed; directories named after n, NΩ as
+    typed and the seed.
+
+    Each member is made from ``given`` itself, not from another member's config: what the
+    user left unset (the surface spacing, R/h) is derived for each NΩ anew, since the
+    swelling sets it (h = 0.0667 for NΩ = 1/754 where 1/20 has 0.07). Every member is
+    validated here, before any run starts (ParameterError names the parameter)."""
+    from hydrogel_dolfinx.config import PackingConfig
+
+    fixed = {k: v for k, v in given.items() if k not in ("n_omega", "seed")}
+    todo = []
+    for seed in seeds:
+        for text, value in n_omegas:
+            config = PackingConfig(**fixed, n_omega=value, seed=seed)
+            todo.append(Member(config, run_dir(out, config.n, text, seed)))
+    return todo
 
 
 def _claim(path: Path, invocation: str) -> bool:
