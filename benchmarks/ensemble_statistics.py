@@ -15,15 +15,30 @@ The ensemble (N = 36, seeds 1–5, NΩ = 1/20, 1/133, 1/754, to Π = 10 NkT) is 
   NΩ has a mean; median and largest;
 * residual shear stress σ_s = (σ̄xx − σ̄yy)/2 at the accepted states with Π ≥ 0.5 NkT: σ_s/Π
   mean and standard deviation, |σ_s/Π| median, 90th percentile and largest;
-* compute time: per run, the sum over its states of equilibrium and μ time (a resumed run
-  counts every segment), and the ensemble total.
+* cost: per run, the sum over its states of equilibrium and μ time (a resumed run counts
+  every segment), Newton iterations per accepted state and the rejected steps; the ensemble
+  total; and the wall time of each invocation of the ensemble command;
+* the figure ``shear_modulus_N<N>.png`` (μ(Π) per NΩ, inset Π(φ)), drawn from the data.
 
-    python benchmarks/ensemble_statistics.py [--n 6 --seeds 1-5] [--runs results/ens36]
+The measurement is the README's ensemble command itself, timed::
+
+    mpiexec -n 2 hydrogel-dolfinx ensemble --ranks-per-run 1 --n 6 --seeds 1-5 \
+        --n-omega 1/20,1/133,1/754 --target-pressure 10 \
+        --out benchmarks/output/ensemble_statistics/runs
+
+run again after an interruption, it resumes the unfinished members (each invocation's wall
+time is kept, and whether it started from an empty folder).
+
+    python benchmarks/ensemble_statistics.py [--n 6 --seeds 1-5 --ranks 2]
+    python benchmarks/ensemble_statistics.py --runs results/ens36   # runs made elsewhere
     python benchmarks/ensemble_statistics.py --report-only
 """
 
 from __future__ import annotations
 
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import harness
@@ -31,7 +46,8 @@ import numpy as np
 
 NAME = "ensemble_statistics"
 OUT = harness.OUTPUT / NAME
-COLUMNS = ("pressure", "mu_step", "mu_linear", "sigma_xx", "sigma_yy", "wall_s", "shear_wall_s")
+COLUMNS = ("phi", "pressure", "mu_step", "mu_linear", "sigma_xx", "sigma_yy", "wall_s",
+           "shear_wall_s", "snes_iterations")
 TARGET = 10.0
 
 
@@ -39,29 +55,60 @@ def _pct(x: float) -> str:
     return f"{100 * x:.2f} %"
 
 
+def _ensemble(args, out: Path) -> dict:
+    """Run the ensemble command on ``args.ranks`` ranks, one member per rank; its record."""
+    fresh = not any(out.glob("*/run.json"))
+    cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "ensemble", "--ranks-per-run", "1",
+           "--n", str(args.n), "--seeds", args.seeds, "--n-omega", args.n_omega,
+           "--target-pressure", f"{TARGET:g}", "--out", str(out)]
+    if args.ranks > 1:
+        cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(args.ranks), *cmd]
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    with open(out / "ensemble.log", "a") as log:
+        code = subprocess.run(cmd, stdout=log, stderr=subprocess.STDOUT, check=False).returncode
+    # exit 1: some member ended short of the target (its reason is in its run.json), a
+    # result; anything else is a failure of the command
+    if code not in (0, 1):
+        raise harness.HarnessError(f"the ensemble command exited with {code}; see "
+                                   f"{harness.relative(out / 'ensemble.log')}")
+    return {"ranks": args.ranks, "fresh": fresh, "wall_s": time.perf_counter() - t0,
+            "exit": code, "machine": harness.machine()}
+
+
 def run(args) -> None:
     from hydrogel_dolfinx.analysis.statistics import load_run
     from hydrogel_dolfinx.cli import parse_seeds
-    from hydrogel_dolfinx.protocols.ensemble import launch_all, run_dir
+    from hydrogel_dolfinx.protocols.ensemble import run_dir
 
     seeds, n_omegas = parse_seeds(args.seeds), args.n_omega.split(",")
-    jobs = [(args.n, t, s) for s in seeds for t in n_omegas]  # seed-major, as the CLI's
     out = args.runs or OUT / "runs"
+    old = harness.read_data(NAME, required=False) or {}
+    invocations = old.get("invocations", []) if old.get("runs_in") == harness.relative(
+        Path(out)) else []
     if args.runs is None:
-        harness.check_runs(launch_all(out, jobs, TARGET, workers=args.workers,
-                                      extra=["--snapshots", "1.5,1.9,2.1"]))
-    runs = {}
-    for job in jobs:
-        path = run_dir(out, *job)
-        if not (path / "compression.csv").exists():
-            raise harness.HarnessError(f"{harness.relative(path)}: no compression table")
-        r = load_run(path)
-        runs[path.name] = {"n_omega_text": job[1], "n_omega": float(r["config"]["n_omega"]),
-                           "seed": job[2], "status": r["status"],
-                           "columns": {k: r["columns"].get(k, np.full(r["columns"][
-                               "pressure"].shape, np.nan)) for k in COLUMNS}}
+        invocations.append(_ensemble(args, out))
+    runs, not_run = {}, []
+    for seed in seeds:  # seed-major, as the command's
+        for text in n_omegas:
+            path = run_dir(out, args.n, text, seed)
+            if not path.exists():  # never started (the command was stopped first): named
+                not_run.append(path.name)
+                continue
+            if not (path / "compression.csv").exists():
+                raise harness.HarnessError(f"{harness.relative(path)}: no compression table")
+            r = load_run(path)
+            shape = r["columns"]["pressure"].shape
+            runs[path.name] = {
+                "n_omega_text": text, "n_omega": float(r["config"]["n_omega"]), "seed": seed,
+                "status": r["status"], "surface_spacing": r["config"]["surface_spacing"],
+                "dofs": r["info"].get("mesh", {}).get("dofs"),
+                "rejected_steps": r["info"].get("rejected_steps"),
+                "rejected_iterations": r["info"].get("rejected_iterations"),
+                "columns": {k: r["columns"].get(k, np.full(shape, np.nan)) for k in COLUMNS}}
     harness.write_data(NAME, {"n": args.n, "seeds": seeds, "n_omegas": n_omegas,
                               "runs_in": harness.relative(Path(out)), "target": TARGET,
+                              "invocations": invocations, "not_run": not_run,
                               "runs": runs})
 
 
@@ -77,8 +124,23 @@ def _as_runs(data: dict) -> dict:
 
 def report(args) -> list:
     data = harness.read_data(NAME)
-    lines = statistics(data, _as_runs(data))
-    return [harness.write_report(OUT / f"ensemble_N{data['n'] ** 2}.md", lines, args.force)]
+    runs = _as_runs(data)
+    lines = statistics(data, runs)
+    n = data["n"] ** 2
+    return [harness.write_report(OUT / f"ensemble_N{n}.md", lines, args.force),
+            _figure(data, runs, OUT / f"shear_modulus_N{n}.png")]
+
+
+def _figure(data: dict, runs: dict, path: Path) -> Path:
+    """The CLI's μ(Π) figure (bin means ± s.e. per NΩ, inset Π(φ)), from the data alone."""
+    from hydrogel_dolfinx.analysis.statistics import bin_by_pressure
+    from hydrogel_dolfinx.plots.curves import shear_modulus_figure
+
+    edges = np.arange(0.0, data["target"] + 1.0, 1.0)
+    every = [r for group in runs.values() for _, r in group]
+    return shear_modulus_figure(path, bin_by_pressure(every, edges), [
+        {"n_omega": r["config"]["n_omega"], "phi": r["columns"]["phi"],
+         "pressure": r["columns"]["pressure"]} for r in every])
 
 
 def _dips(bins: list[dict]) -> tuple[int, int]:
@@ -136,8 +198,6 @@ def _collapse(runs: dict, by_material: dict, edges, top: float) -> list[str]:
 
 
 def _stress_and_cost(runs: dict) -> list[str]:
-    from hydrogel_dolfinx.plots.curves import fraction_label
-
     ratios, absolute, cost = [], [], []
     for group in runs.values():
         for s, r in group:
@@ -150,15 +210,68 @@ def _stress_and_cost(runs: dict) -> list[str]:
             cost.append((r["config"]["n_omega"], s, float(np.nansum(c["wall_s"]) + shear.sum())))
     ratios, absolute = np.concatenate(ratios), np.concatenate(absolute)
     total = sum(c for *_, c in cost)
+    return [*_stress_lines(ratios, absolute), *_cost_lines(cost, total)]
+
+
+def _stress_lines(ratios, absolute) -> list[str]:
     return ["", f"Residual shear stress at {ratios.size} states with Π ≥ 0.5 NkT: σ_s/Π mean "
                 f"{ratios.mean():.2e}, standard deviation {ratios.std(ddof=1):.2e}; |σ_s/Π| "
                 f"median {_pct(np.median(np.abs(ratios)))}, 90th percentile "
                 f"{_pct(np.quantile(np.abs(ratios), 0.9))}, largest "
                 f"{_pct(np.abs(ratios).max())}; |σ_s| median {np.median(absolute):.3g} NkT, "
-                f"largest {absolute.max():.3g} NkT.",
-            "", "Compute time per run (s, equilibria + μ, every segment of a resumed run): "
+                f"largest {absolute.max():.3g} NkT."]
+
+
+def _cost_lines(cost, total) -> list[str]:
+    from hydrogel_dolfinx.plots.curves import fraction_label
+
+    return ["", "Compute time per run (s, equilibria + μ, every segment of a resumed run): "
                 + ", ".join(f"{fraction_label(m)} seed {s}: {c:.0f}" for m, s, c in cost)
                 + f"; total {total:.0f} s = {total / 3600:.2f} h of one process."]
+
+
+def _newton_lines(data: dict) -> list[str]:
+    """Newton iterations per accepted state (all, and above Π = 3) and rejected steps, per
+    NΩ; runs collected before these were recorded give none."""
+    rows = []
+    for text in data["n_omegas"]:
+        group = [r for r in data["runs"].values() if r["n_omega_text"] == text]
+        its = [np.array([harness.num(v) for v in r["columns"].get("snes_iterations", [])])
+               for r in group]
+        P = [np.array([harness.num(v) for v in r["columns"]["pressure"]]) for r in group]
+        if not group or any(i.size == 0 for i in its) or any(
+                r.get("rejected_steps") is None for r in group):
+            continue
+        its_all, P_all = np.concatenate(its), np.concatenate(P)
+        high = P_all >= 3.0
+        rows.append([text, len(group), its_all.size, f"{its_all.mean():.1f}",
+                     f"{its_all[high].mean():.1f}" if high.any() else "–",
+                     sum(r["rejected_steps"] for r in group),
+                     sum(r["rejected_iterations"] for r in group),
+                     ", ".join(sorted({f"{r['surface_spacing']:.4g}" for r in group})),
+                     ", ".join(sorted({str(r["dofs"]) for r in group}))])
+    if not rows:
+        return []
+    return ["", "Newton iterations per accepted state, and the rejected steps (their "
+                "iterations are in no state's row):", "",
+            *harness.table(["NΩ", "runs", "states", "iterations / state",
+                            "iterations / state, Π ≥ 3", "rejected steps",
+                            "their iterations", "h", "dofs"], rows)]
+
+
+def _invocation_lines(data: dict) -> list[str]:
+    """Wall time of each invocation of the ensemble command (the measurement itself)."""
+    calls = data.get("invocations", [])
+    if not calls:
+        return []
+    parts = [f"{c['wall_s']:.0f} s on {c['ranks']} rank(s), "
+             f"{'from an empty folder' if c['fresh'] else 'resuming'} "
+             f"({harness.machine_line(c['machine'])})" for c in calls]
+    total = sum(c["wall_s"] for c in calls)
+    return ["", "Wall time of the ensemble command (one member per rank): "
+                + "; then ".join(parts)
+                + (f"; {total:.0f} s = {total / 60:.1f} min in all." if len(calls) > 1
+                   else f" = {total / 60:.1f} min.")]
 
 
 def statistics(data: dict, runs: dict, width: float = 1.0) -> list[str]:
@@ -178,21 +291,25 @@ def statistics(data: dict, runs: dict, width: float = 1.0) -> list[str]:
             bins = [by_material[n_omega][lo] for lo in sorted(by_material[n_omega])]
             rows.append(_material_row(group, bins, top))
     seeds = ", ".join(map(str, data["seeds"]))
+    missing = data.get("not_run", [])
     return [f"N = {data['n'] ** 2}, seeds {seeds}, runs in `{data['runs_in']}`; Π bins of "
             f"{width:g} NkT; μ by the strain step at tangent states; machine "
-            f"{data['machine']['node']}.", "",
+            f"{data['machine']['node']}."
+            + (f" Not run (not started when the ensemble command ended): "
+               f"{', '.join(missing)}." if missing else ""), "",
             *harness.table(["NΩ", "runs", "reached Π = 10", "stopped (Π)", "states used",
                             "excluded", "μ, Π < 1", "μ at the 3 lowest-Π states",
                             "largest binned μ", "largest state μ", "dips > 2 s.e.",
                             "smaller dips"], rows),
-            *_collapse(runs, by_material, edges, top), *_stress_and_cost(runs)]
+            *_collapse(runs, by_material, edges, top), *_stress_and_cost(runs),
+            *_newton_lines(data), *_invocation_lines(data)]
 
 
 def options(p) -> None:
     p.add_argument("--n", type=int, default=6)
     p.add_argument("--seeds", default="1-5")
     p.add_argument("--n-omega", default="1/20,1/133,1/754")
-    p.add_argument("--workers", type=int, default=2)
+    p.add_argument("--ranks", type=int, default=2, help="mpiexec -n: one member per rank")
     p.add_argument("--runs", type=Path, default=None,
                    help="read an ensemble already computed there instead of compressing one")
 
