@@ -105,6 +105,7 @@ def run(args) -> None:
                 "dofs": r["info"].get("mesh", {}).get("dofs"),
                 "rejected_steps": r["info"].get("rejected_steps"),
                 "rejected_iterations": r["info"].get("rejected_iterations"),
+                "run_wall_s": r["info"].get("wall_s"),  # the whole run, rejected steps too
                 "columns": {k: r["columns"].get(k, np.full(shape, np.nan)) for k in COLUMNS}}
     harness.write_data(NAME, {"n": args.n, "seeds": seeds, "n_omegas": n_omegas,
                               "runs_in": harness.relative(Path(out)), "target": TARGET,
@@ -248,6 +249,7 @@ def _newton_lines(data: dict) -> list[str]:
                      f"{its_all[high].mean():.1f}" if high.any() else "–",
                      sum(r["rejected_steps"] for r in group),
                      sum(r["rejected_iterations"] for r in group),
+                     f"{sum(r.get('run_wall_s') or np.nan for r in group):.0f}",
                      ", ".join(sorted({f"{r['surface_spacing']:.4g}" for r in group})),
                      ", ".join(sorted({str(r["dofs"]) for r in group}))])
     if not rows:
@@ -256,7 +258,7 @@ def _newton_lines(data: dict) -> list[str]:
                 "iterations are in no state's row):", "",
             *harness.table(["NΩ", "runs", "states", "iterations / state",
                             "iterations / state, Π ≥ 3", "rejected steps",
-                            "their iterations", "h", "dofs"], rows)]
+                            "their iterations", "runs' wall (s)", "h", "dofs"], rows)]
 
 
 def _invocation_lines(data: dict) -> list[str]:
