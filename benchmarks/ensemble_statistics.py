@@ -26,8 +26,9 @@ The measurement is the README's ensemble command itself, timed::
         --n-omega 1/20,1/133,1/754 --target-pressure 10 \
         --out benchmarks/output/ensemble_statistics/runs
 
-run again after an interruption, it resumes the unfinished members (each invocation's wall
-time is kept, and whether it started from an empty folder).
+run again after an interruption, it resumes the unfinished members. Each invocation's wall
+time, and whether it started from an empty folder, is kept in ``runs/invocations.json`` the
+moment the command ends, and copied into the data.
 
     python benchmarks/ensemble_statistics.py [--n 6 --seeds 1-5 --ranks 2]
     python benchmarks/ensemble_statistics.py --runs results/ens36   # runs made elsewhere
@@ -36,6 +37,7 @@ time is kept, and whether it started from an empty folder).
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 import time
@@ -72,8 +74,25 @@ def _ensemble(args, out: Path) -> dict:
     if code not in (0, 1):
         raise harness.HarnessError(f"the ensemble command exited with {code}; see "
                                    f"{harness.relative(out / 'ensemble.log')}")
-    return {"ranks": args.ranks, "fresh": fresh, "wall_s": time.perf_counter() - t0,
-            "exit": code, "machine": harness.machine()}
+    record = {"ranks": args.ranks, "fresh": fresh, "wall_s": time.perf_counter() - t0,
+              "exit": code, "ended": time.strftime("%Y-%m-%dT%H:%M:%S"),
+              "machine": harness.machine()}
+    _save_invocation(out, record)
+    return record
+
+
+def _invocations(out: Path) -> list[dict]:
+    path = out / "invocations.json"
+    return json.loads(path.read_text()) if path.exists() else []
+
+
+def _save_invocation(out: Path, record: dict) -> None:
+    """Kept beside the runs at once, so that a failure while collecting them loses no
+    timing; written atomically."""
+    path = out / "invocations.json"
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps([*_invocations(out), record], indent=1))
+    tmp.replace(path)
 
 
 def run(args) -> None:
@@ -83,11 +102,9 @@ def run(args) -> None:
 
     seeds, n_omegas = parse_seeds(args.seeds), args.n_omega.split(",")
     out = args.runs or OUT / "runs"
-    old = harness.read_data(NAME, required=False) or {}
-    invocations = old.get("invocations", []) if old.get("runs_in") == harness.relative(
-        Path(out)) else []
     if args.runs is None:
-        invocations.append(_ensemble(args, out))
+        _ensemble(args, out)
+    invocations = _invocations(out)
     runs, not_run = {}, []
     for seed in seeds:  # seed-major, as the command's
         for text in n_omegas:
