@@ -262,20 +262,29 @@ def _newton_lines(data: dict) -> list[str]:
             continue
         its_all, P_all = np.concatenate(its), np.concatenate(P)
         high = P_all >= 3.0
+        wall = sum(r.get("run_wall_s") or np.nan for r in group)
+        states = sum(np.nansum([harness.num(v) for v in r["columns"]["wall_s"]])
+                     for r in group)
+        shear = sum(np.nansum([harness.num(v) for v in r["columns"]["shear_wall_s"]])
+                    for r in group)
         rows.append([text, len(group), its_all.size, f"{its_all.mean():.1f}",
                      f"{its_all[high].mean():.1f}" if high.any() else "–",
                      sum(r["rejected_steps"] for r in group),
                      sum(r["rejected_iterations"] for r in group),
-                     f"{sum(r.get('run_wall_s') or np.nan for r in group):.0f}",
+                     f"{wall:.0f}", f"{states:.0f}", f"{shear:.0f}",
+                     f"{wall - states - shear:.0f}",
                      ", ".join(sorted({f"{r['surface_spacing']:.4g}" for r in group})),
                      ", ".join(sorted({str(r["dofs"]) for r in group}))])
     if not rows:
         return []
-    return ["", "Newton iterations per accepted state, and the rejected steps (their "
-                "iterations are in no state's row):", "",
+    return ["", "Newton iterations per accepted state, the rejected steps (their "
+                "iterations are in no state's row), and where the runs' wall time went: the "
+                "accepted states' equilibria, their μ, and the rest (rejected steps, "
+                "relaxations after a rearrangement, mesh and rigid-disk stage):", "",
             *harness.table(["NΩ", "runs", "states", "iterations / state",
                             "iterations / state, Π ≥ 3", "rejected steps",
-                            "their iterations", "runs' wall (s)", "h", "dofs"], rows)]
+                            "their iterations", "runs' wall (s)", "equilibria (s)", "μ (s)",
+                            "the rest (s)", "h", "dofs"], rows)]
 
 
 def _invocation_lines(data: dict) -> list[str]:
