@@ -43,15 +43,22 @@ def run(finished, tmp_path):
 
 
 def test_a_finished_run_extends_to_a_higher_target(run):
+    import time
+
     before = read_table(run / "compression.csv")
+    first_wall = json.loads((run / "run.json").read_text())["wall_s"]
     longer = CompressionControl(target_pressure=None, target_phi=1.2, shear_eps=None)
+    t0 = time.perf_counter()
     rows = _run(run, longer, resume=True)
+    extension = time.perf_counter() - t0
     assert rows[-1]["phi"] >= 1.2 and len(rows) > len(before)
     after = read_table(run / "compression.csv")
     assert all(_same(old, new) for old, new in zip(before, after, strict=False))
     info = json.loads((run / "run.json").read_text())
     assert info["parameters"]["control"]["target_phi"] == 1.2
     assert info["extended"][0]["from"]["control"]["target_phi"] == 1.1
+    # the run's wall time is the total of its invocations, not the last one's
+    assert first_wall < info["wall_s"] <= first_wall + extension
 
 
 def test_counters_in_run_json_add_up_over_resumes(run):

@@ -286,8 +286,8 @@ def compress(config: PackingConfig, control: CompressionControl, out, *, resume:
             try:
                 _first_state(model, control, run, recorder, controller.delta)
             except RuntimeError:
-                run.update_json(status="failed: first state past jamming did not converge",
-                                wall_s=time.perf_counter() - t_start)
+                run.add_to_json(wall_s=time.perf_counter() - t_start)
+                run.update_json(status="failed: first state past jamming did not converge")
                 raise
         long_tried = False  # one long relaxation per accepted state
         while not reached(rows[-1], control):
@@ -301,7 +301,10 @@ def compress(config: PackingConfig, control: CompressionControl, out, *, resume:
     finally:
         recorder.close()
         model.close(release=sys.exc_info()[0] is None)  # no collective after an exception
-    run.update_json(status=status, wall_s=time.perf_counter() - t_start, n_rows=len(rows))
+    # wall_s: the total of the invocations that ended (resumed and extended ones added; one
+    # that was killed records none)
+    run.add_to_json(wall_s=time.perf_counter() - t_start)
+    run.update_json(status=status, n_rows=len(rows))
     if status != "completed":
         raise CompressionStopped(f"compression {status} at φ = {rows[-1]['phi']:.4f}, "
                                  f"Π = {rows[-1]['pressure']:.4g} NkT")

@@ -177,7 +177,7 @@ class RunDirectory:
             data.update(fields)
             self.write_json(data)
 
-    def add_to_json(self, **counts: int) -> None:
+    def add_to_json(self, **counts: float) -> None:
         """Add to counters of run.json (0 where absent): totals over every invocation of the
         run, resumes included."""
         if self.comm.rank == 0:
