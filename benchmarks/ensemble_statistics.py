@@ -28,7 +28,9 @@ The measurement is the README's ensemble command itself, timed::
 
 run again after an interruption, it resumes the unfinished members. Each invocation's wall
 time, and whether it started from an empty folder, is kept in ``runs/invocations.json`` the
-moment the command ends, and copied into the data.
+moment the command ends, and copied into the data. The data file accumulates: a member in the
+folder replaces its stored record, and members stored earlier whose folders are gone (runs
+of another machine) keep theirs, so ``--seeds 5`` adds seed 5 to the stored ensemble.
 
     python benchmarks/ensemble_statistics.py [--n 6 --seeds 1-5 --ranks 2]
     python benchmarks/ensemble_statistics.py --runs results/ens36   # runs made elsewhere
@@ -37,10 +39,14 @@ moment the command ends, and copied into the data.
 
 from __future__ import annotations
 
+import fcntl
 import json
 import subprocess
 import sys
 import time
+from collections.abc import Sequence
+from contextlib import contextmanager
+from fractions import Fraction
 from pathlib import Path
 
 import harness
@@ -57,12 +63,13 @@ def _pct(x: float) -> str:
     return f"{100 * x:.2f} %"
 
 
-def _ensemble(args, out: Path) -> dict:
-    """Run the ensemble command on ``args.ranks`` ranks, one member per rank; its record."""
+def _ensemble(args, out: Path, extra: Sequence[str] = ()) -> dict:
+    """Run the ensemble command (with the options ``extra``) on ``args.ranks`` ranks, one
+    member per rank; its record."""
     fresh = not any(out.glob("*/run.json"))
     cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "ensemble", "--ranks-per-run", "1",
            "--n", str(args.n), "--seeds", args.seeds, "--n-omega", args.n_omega,
-           "--target-pressure", f"{TARGET:g}", "--out", str(out)]
+           "--target-pressure", f"{TARGET:g}", *extra, "--out", str(out)]
     if args.ranks > 1:
         cmd = [str(Path(sys.executable).parent / "mpiexec"), "-n", str(args.ranks), *cmd]
     out.mkdir(parents=True, exist_ok=True)
@@ -74,7 +81,9 @@ def _ensemble(args, out: Path) -> dict:
     if code not in (0, 1):
         raise harness.HarnessError(f"the ensemble command exited with {code}; see "
                                    f"{harness.relative(out / 'ensemble.log')}")
-    record = {"ranks": args.ranks, "fresh": fresh, "wall_s": time.perf_counter() - t0,
+    record = {"ranks": args.ranks, "seeds": args.seeds, "n_omega": args.n_omega,
+              "options": list(extra),
+              "fresh": fresh, "wall_s": time.perf_counter() - t0,
               "exit": code, "ended": time.strftime("%Y-%m-%dT%H:%M:%S"),
               "machine": harness.machine()}
     _save_invocation(out, record)
@@ -86,48 +95,95 @@ def _invocations(out: Path) -> list[dict]:
     return json.loads(path.read_text()) if path.exists() else []
 
 
+@contextmanager
+def _locked(path: Path):
+    """An exclusive lock on ``path`` (created) while the block runs."""
+    with open(path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
 def _save_invocation(out: Path, record: dict) -> None:
     """Kept beside the runs at once, so that a failure while collecting them loses no
-    timing; written atomically."""
+    timing; written atomically, under a lock (invocations may share the folder)."""
     path = out / "invocations.json"
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps([*_invocations(out), record], indent=1))
-    tmp.replace(path)
+    with _locked(out / ".invocations.lock"):
+        tmp = path.with_suffix(".tmp")
+        tmp.write_text(json.dumps([*_invocations(out), record], indent=1))
+        tmp.replace(path)
+
+
+def _carried(args, name: str) -> dict:
+    """The data stored so far, to be extended: a folder holds the runs of this machine only,
+    so members measured by an earlier invocation whose runs are gone (a fresh machine) keep
+    their stored record. An ensemble of other n or target is not mixed in."""
+    earlier = harness.read_data(name, required=False)
+    if earlier is None:
+        return {"seeds": [], "n_omegas": [], "invocations": [], "not_run": [], "runs": {}}
+    if earlier["n"] != args.n or earlier["target"] != TARGET:
+        raise harness.HarnessError(
+            f"{harness.relative(harness.data_path(name))} holds an ensemble of n = "
+            f"{earlier['n']}, target {earlier['target']:g}: move it aside to measure "
+            f"n = {args.n}")
+    return earlier
 
 
 def run(args) -> None:
+    measure(args, NAME, OUT / "runs")
+
+
+def measure(args, name: str, folder: Path, extra: Sequence[str] = (),
+            columns: Sequence[str] = COLUMNS) -> None:
+    """Run the ensemble command with the options ``extra`` into ``folder`` (or read
+    ``args.runs``) and add its runs, with the per-state ``columns``, to the data ``name``."""
     from hydrogel_dolfinx.analysis.statistics import load_run
     from hydrogel_dolfinx.cli import parse_seeds
     from hydrogel_dolfinx.protocols.ensemble import run_dir
 
     seeds, n_omegas = parse_seeds(args.seeds), args.n_omega.split(",")
-    out = args.runs or OUT / "runs"
+    out = args.runs or folder
+    _carried(args, name)  # an ensemble of another n or target stops here, before any run
     if args.runs is None:
-        _ensemble(args, out)
-    invocations = _invocations(out)
-    runs, not_run = {}, []
-    for seed in seeds:  # seed-major, as the command's
-        for text in n_omegas:
-            path = run_dir(out, args.n, text, seed)
-            if not path.exists():  # never started (the command was stopped first): named
-                not_run.append(path.name)
-                continue
-            if not (path / "compression.csv").exists():
-                raise harness.HarnessError(f"{harness.relative(path)}: no compression table")
-            r = load_run(path)
-            shape = r["columns"]["pressure"].shape
-            runs[path.name] = {
-                "n_omega_text": text, "n_omega": float(r["config"]["n_omega"]), "seed": seed,
-                "status": r["status"], "surface_spacing": r["config"]["surface_spacing"],
-                "dofs": r["info"].get("mesh", {}).get("dofs"),
-                "rejected_steps": r["info"].get("rejected_steps"),
-                "rejected_iterations": r["info"].get("rejected_iterations"),
-                "run_wall_s": r["info"].get("wall_s"),  # the whole run, rejected steps too
-                "columns": {k: r["columns"].get(k, np.full(shape, np.nan)) for k in COLUMNS}}
-    harness.write_data(NAME, {"n": args.n, "seeds": seeds, "n_omegas": n_omegas,
-                              "runs_in": harness.relative(Path(out)), "target": TARGET,
-                              "invocations": invocations, "not_run": not_run,
-                              "runs": runs})
+        _ensemble(args, out, extra)
+    with _locked(out / ".collect.lock"):  # invocations sharing the folder collect in turn
+        earlier = _carried(args, name)  # read again: another invocation may have added runs
+        # invocations: the stored ones, then those of this folder not stored yet
+        invocations = list(earlier["invocations"])
+        invocations += [c for c in _invocations(out)
+                        if c.get("ended") not in {e.get("ended") for e in invocations}]
+        runs, not_run = dict(earlier["runs"]), []
+        for seed in seeds:  # seed-major, as the command's
+            for text in n_omegas:
+                path = run_dir(out, args.n, text, seed)
+                if not path.exists():
+                    if path.name not in runs:  # never started (the command was stopped first)
+                        not_run.append(path.name)
+                    continue
+                if not (path / "compression.csv").exists():
+                    raise harness.HarnessError(f"{harness.relative(path)}: no compression table")
+                r = load_run(path)
+                shape = r["columns"]["pressure"].shape
+                runs[path.name] = {
+                    "n_omega_text": text, "n_omega": float(r["config"]["n_omega"]), "seed": seed,
+                    "status": r["status"], "surface_spacing": r["config"]["surface_spacing"],
+                    "dofs": r["info"].get("mesh", {}).get("dofs"),
+                    "rejected_steps": r["info"].get("rejected_steps"),
+                    "rejected_iterations": r["info"].get("rejected_iterations"),
+                    "run_wall_s": r["info"].get("wall_s"),  # the whole run, rejected steps too
+                    "collected": time.strftime("%Y-%m-%d"),
+                    "columns": {k: r["columns"].get(k, np.full(shape, np.nan)) for k in columns}}
+        not_run += [m for m in earlier["not_run"] if m not in runs and m not in not_run]
+        all_seeds = sorted({*earlier["seeds"], *seeds})
+        all_n_omegas = sorted({*earlier["n_omegas"], *n_omegas}, key=Fraction, reverse=True)
+        # seed-major, as the command's, whatever order the invocations came in
+        order = {run_dir(Path(), args.n, t, s).name: (s, all_n_omegas.index(t))
+                 for s in all_seeds for t in all_n_omegas}
+        harness.write_data(name, {"n": args.n, "seeds": all_seeds, "n_omegas": all_n_omegas,
+                                  "runs_in": harness.relative(Path(out)), "target": TARGET,
+                                  "invocations": invocations,
+                                  "not_run": sorted(not_run, key=order.get),
+                                  "runs": dict(sorted(runs.items(),
+                                                      key=lambda kv: order[kv[0]]))})
 
 
 def _as_runs(data: dict) -> dict:
@@ -292,7 +348,8 @@ def _invocation_lines(data: dict) -> list[str]:
     calls = data.get("invocations", [])
     if not calls:
         return []
-    parts = [f"{c['wall_s']:.0f} s on {c['ranks']} rank(s), "
+    parts = [f"{c['wall_s']:.0f} s on {c['ranks']} rank(s)"
+             + (f" (seeds {c['seeds']}, NΩ = {c['n_omega']})" if "seeds" in c else "") + ", "
              f"{'from an empty folder' if c['fresh'] else 'resuming'} "
              f"({harness.machine_line(c['machine'])})" for c in calls]
     total = sum(c["wall_s"] for c in calls)
