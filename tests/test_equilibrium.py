@@ -16,6 +16,7 @@ from helpers import (
     taylor_rates,
 )
 from mpi4py import MPI
+from petsc4py import PETSc
 from scipy.spatial import cKDTree
 
 from hydrogel_dolfinx.analysis.measure import StateProbe
@@ -307,3 +308,20 @@ def test_solves_leave_no_petsc_garbage(capfd):
         assert len(entries) == comm.size * len(comms)
         assert entries == [0] * len(entries)
     model.close()
+
+
+def test_a_residual_that_is_not_finite_ends_the_energy_phase():
+    # the convergence test of the energy phase must name the reason this petsc4py knows
+    # (the name changed between releases); the line search of newtonls usually stops first
+    mesh = distorted_unit_square(MPI.COMM_SELF, 2)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+    u = fem.Function(V)
+    u.interpolate(lambda x: 0.5 * x[:2])
+    eq = Equilibrium(u, _energy(u, 1 / 20), items=[JacobianDomain(u)])
+    snes = eq._snes(1)
+    names = vars(PETSc.SNES.ConvergedReason)
+    expected = names.get("DIVERGED_FUNCTION_NANORINF", names.get("DIVERGED_FNORM_NAN"))
+    for bad in (np.nan, np.inf):
+        reason = eq._phase1_converged(snes, 1, (0.0, 0.0, bad))
+        assert reason == expected and reason < 0
+    eq.close()

@@ -61,6 +61,11 @@ from hydrogel_dolfinx.solver.items import admissible as items_admissible
 
 __all__ = ["Equilibrium", "SolveResult"]
 
+# a residual that is not finite (older petsc4py name the reason DIVERGED_FNORM_NAN)
+_NOT_FINITE = getattr(PETSc.SNES.ConvergedReason, "DIVERGED_FUNCTION_NANORINF", None)
+if _NOT_FINITE is None:
+    _NOT_FINITE = PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+
 
 @dataclass
 class SolveResult:
@@ -315,7 +320,7 @@ class Equilibrium:
         if self._linear_failed:
             return Reason.DIVERGED_LINEAR_SOLVE
         if not np.isfinite(fnorm):
-            return Reason.DIVERGED_FNORM_NAN
+            return _NOT_FINITE
         if fnorm <= self.atol:
             return Reason.CONVERGED_FNORM_ABS
         self._set_state(snes.getSolution())
