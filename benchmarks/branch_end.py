@@ -47,11 +47,14 @@ NAME = "branch_end"
 RUNS = harness.OUTPUT / "ensemble_statistics" / "runs"
 PLATEAU = 0.01  # ‖∇E‖ counted as stalled once it stays within this fraction of its last value
 PROBE = 1e-8  # length of the move along −∇E that tests the edge of the admissible set
+RULE = 5  # minimiser.PINNED_ITERATIONS where the stop on the edge is on
 
 
 def options(p) -> None:
     p.add_argument("--runs", type=Path, default=RUNS,
                    help="folder of run directories (default: the node-pair N = 36 ensemble)")
+    p.add_argument("--rerun", action="store_true",
+                   help="also run each failed run again, whole, with the stop on the edge on")
 
 
 def _reason_name(reason: int) -> str:
@@ -97,10 +100,31 @@ def _edge_probe(model) -> dict:
             "largest_nodal_share": float(nodal.max() / max(np.linalg.norm(g), 1e-300))}
 
 
+def _solve(model, timers, start) -> dict:
+    """One solve from ``start`` (u, box), timed; the record of ``_replay``."""
+    model.set_state(*start)
+    norms: list[float] = []
+    model.solver.monitor = lambda phase, it, fnorm: norms.append(float(fnorm))
+    before = (dict(timers.own), dict(timers.calls))
+    t0 = time.perf_counter()
+    result = model.equilibrate()
+    wall = time.perf_counter() - t0
+    return {"reason": int(result.reason), "reason_name": _reason_name(int(result.reason)),
+            "converged": bool(result.converged), "pinned": bool(result.pinned),
+            "iterations": int(result.iterations), "gradient_norms": norms,
+            "plateau_from": _plateau(norms) if norms else None, "wall_s": wall,
+            "own_s": {k: v - before[0].get(k, 0.0) for k, v in timers.own.items()},
+            "calls": {k: v - before[1].get(k, 0) for k, v in timers.calls.items()},
+            "edge": _edge_probe(model), "load_average": os.getloadavg()[0]}
+
+
 def _replay(path: Path, timers) -> dict:
+    """The step after the last accepted state of the run in ``path``, solved without and
+    with the stop on the edge of the admissible set (``PINNED_ITERATIONS``)."""
     from hydrogel_dolfinx.model import PackingModel
     from hydrogel_dolfinx.protocols.stepping import CompressionControl, StepController
     from hydrogel_dolfinx.protocols.tangent import compression_tangent, predicted_start
+    from hydrogel_dolfinx.solver import minimiser
 
     info = json.loads((path / "run.json").read_text())
     control = CompressionControl.from_dict(info["parameters"]["control"])
@@ -108,22 +132,20 @@ def _replay(path: Path, timers) -> dict:
         rows = json.loads(str(f["rows"]))
         delta = json.loads(str(f["controller"]))["delta"]
     model = PackingModel.from_run(path)
+    default = minimiser.PINNED_ITERATIONS
     try:
         step = StepController(control, delta).propose(rows)
         w = compression_tangent(model) if control.predictor == "tangent" else None
         s = math.exp(-step)
         model.deform_affine([s, s])
         predicted_start(model, step, w)
-        norms: list[float] = []
-        model.solver.monitor = lambda phase, it, fnorm: norms.append(float(fnorm))
-        before = (dict(timers.own), dict(timers.calls))
-        t0 = time.perf_counter()
-        result = model.equilibrate()
-        wall = time.perf_counter() - t0
-        own = {k: v - before[0].get(k, 0.0) for k, v in timers.own.items()}
-        calls = {k: v - before[1].get(k, 0) for k, v in timers.calls.items()}
-        edge = _edge_probe(model)
+        start = model.get_state()
+        minimiser.PINNED_ITERATIONS = None
+        without = _solve(model, timers, start)
+        minimiser.PINNED_ITERATIONS = RULE
+        with_rule = _solve(model, timers, start)
     finally:
+        minimiser.PINNED_ITERATIONS = default
         model.close()
     last = rows[-1]
     return {
@@ -133,12 +155,50 @@ def _replay(path: Path, timers) -> dict:
         "rejected_steps": info.get("rejected_steps"),
         "rejected_iterations": info.get("rejected_iterations"),
         "last_pressure": last["pressure"], "last_stretch_ratio": last["max_stretch_ratio"],
-        "accepted": _accepted_cost(rows), "step": step,
-        "reason": int(result.reason), "reason_name": _reason_name(int(result.reason)),
-        "converged": bool(result.converged), "iterations": int(result.iterations),
-        "gradient_norms": norms, "plateau_from": _plateau(norms) if norms else None,
-        "wall_s": wall, "own_s": own, "calls": calls, "edge": edge,
-        "load_average": os.getloadavg()[0], "machine": harness.machine()}
+        "accepted": _accepted_cost(rows), "step": step, "pinned_iterations": RULE,
+        "without_rule": without, "with_rule": with_rule, "machine": harness.machine()}
+
+
+def _rerun(path: Path) -> dict:
+    """The whole run of ``path`` again with the stop on the edge on (into OUT/runs, resumed
+    if there), compared row by row with the original."""
+    from hydrogel_dolfinx.analysis.statistics import load_run
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.protocols.compression import CompressionStopped, compress
+    from hydrogel_dolfinx.protocols.stepping import CompressionControl
+    from hydrogel_dolfinx.solver import minimiser
+
+    info = json.loads((path / "run.json").read_text())
+    out = harness.output_dir(NAME) / "runs" / path.name
+    config = PackingConfig.from_dict(info["parameters"]["config"])
+    control = CompressionControl.from_dict(info["parameters"]["control"])
+    out.parent.mkdir(parents=True, exist_ok=True)
+    default, minimiser.PINNED_ITERATIONS = minimiser.PINNED_ITERATIONS, RULE
+    with open(out.parent / f"{path.name}.log", "a") as log:
+        try:
+            compress(config, control, out, resume=(out / "checkpoint.npz").exists(),
+                     progress=False, log=lambda line: print(line, file=log, flush=True))
+        except CompressionStopped:
+            pass  # the status says how it ended
+        finally:
+            minimiser.PINNED_ITERATIONS = default
+    a, b = load_run(path), load_run(out)
+    n = min(a["columns"]["pressure"].size, b["columns"]["pressure"].size)
+    dp = np.abs(b["columns"]["pressure"][:n] / a["columns"]["pressure"][:n] - 1.0)
+    dmu = np.abs(b["columns"]["mu_step"][:n] - a["columns"]["mu_step"][:n])
+
+    def summary(r):
+        return {"status": r["status"], "rows": int(r["columns"]["pressure"].size),
+                "last_pressure": float(r["columns"]["pressure"][-1]),
+                "rejected_steps": r["info"].get("rejected_steps"),
+                "rejected_iterations": r["info"].get("rejected_iterations"),
+                "wall_s": r["info"].get("wall_s"),
+                "iterations": int(np.nansum(r["columns"]["snes_iterations"]))}
+
+    return {"original": summary(a), "rerun": summary(b), "common_rows": n,
+            "max_rel_pressure_change": float(np.nanmax(dp)) if n else None,
+            "max_mu_change": float(np.nanmax(dmu)) if n else None,
+            "machine": harness.machine()}
 
 
 def run(args) -> None:
@@ -154,61 +214,88 @@ def run(args) -> None:
         raise harness.HarnessError(f"{harness.relative(Path(args.runs))}: no failed run with "
                                    "a checkpoint to replay")
     for path in failed:
-        print(f"replaying the last step of {path.name}", flush=True)
-        record = _replay(path, timers)
+        print(f"{path.name}: replaying its last step", flush=True)
+        record = _replay(path, timers) | {"runs_in": harness.relative(Path(args.runs))}
+        if args.rerun:
+            print(f"{path.name}: the whole run again", flush=True)
+            record["rerun"] = _rerun(path)
         # read again before each write: nothing measured earlier is lost
         data = harness.read_data(NAME, required=False) or {"runs": {}}
-        data["runs"][path.name] = record | {"runs_in": harness.relative(Path(args.runs))}
+        kept = data["runs"].get(path.name, {})
+        if "rerun" in kept and "rerun" not in record:
+            record["rerun"] = kept["rerun"]
+        data["runs"][path.name] = record
         data["runs"] = dict(sorted(data["runs"].items(),
                                    key=lambda kv: (kv[1]["seed"], -kv[1]["n_omega"])))
         harness.write_data(NAME, data)
 
 
-def _per_iteration(r: dict, label: str) -> float:
-    return r["calls"].get(label, 0) / max(r["iterations"], 1)
+def _per_iteration(solve: dict, label: str) -> float:
+    return solve["calls"].get(label, 0) / max(solve["iterations"], 1)
+
+
+def _solve_row(name: str, r: dict, which: str) -> list[str]:
+    v = r[which]
+    norms, edge = v["gradient_norms"], v["edge"]
+    return [name, "off" if which == "without_rule" else f"on ({r['pinned_iterations']})",
+            f"{v['reason_name']} ({v['reason']})", str(v["iterations"]),
+            f"{norms[0]:.3g} → {norms[-1]:.3g}", str(v["plateau_from"]),
+            "none" if edge["admissible"] else edge["violation"],
+            f"{edge['largest_nodal_share']:.2f}", f"{v['wall_s']:.1f}",
+            f"{v['wall_s'] / max(v['iterations'], 1):.2f}",
+            f"{_per_iteration(v, 'factorisation (MUMPS)'):.1f}",
+            f"{_per_iteration(v, 'line-search energies'):.1f}",
+            f"{v['own_s'].get('factorisation (MUMPS)', 0.0) / max(v['wall_s'], 1e-9):.0%}",
+            f"{v['load_average']:.1f}"]
 
 
 def report(args) -> list:
     data = harness.read_data(NAME)
-    rows, cost = [], []
+    runs, solves, reruns = [], [], []
     for name, r in data["runs"].items():
-        norms = r["gradient_norms"]
-        edge = r["edge"]
-        rows.append([name, f"{r['last_pressure']:.3f}", f"{r['last_stretch_ratio']:.1f}",
-                     f"{r['step']:.3g}", f"{r['reason_name']} ({r['reason']})",
-                     str(r["iterations"]), f"{norms[0]:.3g} → {norms[-1]:.3g}",
-                     str(r["plateau_from"]),
-                     ("none" if edge["admissible"] else edge["violation"]),
-                     f"{edge['largest_nodal_share']:.2f}"])
         acc = r["accepted"]
-        cost.append([name, f"{r['load_average']:.1f}",
-                     f"{r['wall_s'] / max(r['iterations'], 1):.2f}",
-                     f"{acc['per_iteration_s']:.2f}",
-                     f"{_per_iteration(r, 'factorisation (MUMPS)'):.1f}",
-                     f"{_per_iteration(r, 'line-search energies'):.1f}",
-                     f"{r['own_s'].get('factorisation (MUMPS)', 0.0) / r['wall_s']:.0%}",
+        runs.append([name, r["status"], f"{r['last_pressure']:.3f}",
+                     f"{r['last_stretch_ratio']:.1f}", f"{r['step']:.3g}",
                      str(r["rejected_steps"]), str(r["rejected_iterations"]),
+                     f"{acc['per_iteration_s']:.2f}",
                      f"{r['run_wall_s'] - acc['wall_s'] - acc['mu_s']:.0f} of "
                      f"{r['run_wall_s']:.0f}"])
+        solves += [_solve_row(name, r, "without_rule"), _solve_row(name, r, "with_rule")]
+        if "rerun" in r:
+            x = r["rerun"]
+            for label in ("original", "rerun"):
+                o = x[label]
+                reruns.append([name, label, o["status"], str(o["rows"]),
+                               f"{o['last_pressure']:.4f}", str(o["rejected_steps"]),
+                               str(o["rejected_iterations"]), str(o["iterations"]),
+                               f"{o['wall_s']:.0f}"])
+            reruns.append([name, "rerun against original", "", f"{x['common_rows']} common",
+                           f"largest |ΔΠ|/Π {x['max_rel_pressure_change']:.1e}", "", "",
+                           "", f"largest |Δμ| {x['max_mu_change']:.1e}"])
     machines = sorted({harness.machine_line(r["machine"]) for r in data["runs"].values()})
     lines = [
         f"Runs that ended failed, replayed from their checkpoints ({'; '.join(machines)}); "
-        "the step is the one the controller proposed after the last accepted state. "
-        f"‖∇E‖ stalls from the iteration where it stays within {PLATEAU:.0%} of its last "
-        f"value; the edge test moves the last iterate by {PROBE:g} along −∇E.", "",
-        *harness.table(["run", "Π, last state", "largest λ₁/λ₂, last state", "step δ",
-                        "SNES reason", "iterations", "‖∇E‖ first → last", "stalled from",
-                        "a move along −∇E violates", "largest node's share of ‖∇E‖"],
-                       rows),
-        "", "Cost of that solve per Newton iteration against the run's accepted states, and "
-        "the run's whole end (rejected steps; wall time outside the accepted states' "
-        "equilibria and μ). The replay may share the cores with other jobs (load average); "
-        "the counts per iteration do not depend on it:", "",
-        *harness.table(["run", "load average at the replay's end", "replay: s / iteration",
-                        "accepted: s / iteration",
-                        "replay: factorisations / iteration", "replay: energies / iteration",
-                        "replay: factorisation share", "rejected steps", "their iterations",
-                        "run's rest (s)"], cost)]
+        "the step is the one the controller proposed after the last accepted state.", "",
+        *harness.table(["run", "status", "Π, last state", "largest λ₁/λ₂, last state",
+                        "step δ", "rejected steps", "their iterations",
+                        "accepted states: s / iteration",
+                        "rest (s): outside the accepted equilibria and μ"], runs),
+        "", "That step's first solve, without and with the stop on the edge of the admissible "
+        f"set (minimiser.PINNED_ITERATIONS). ‖∇E‖ stalls from the iteration where it stays "
+        f"within {PLATEAU:.0%} of its last value; the edge test moves the last iterate by "
+        f"{PROBE:g} along −∇E. Time per iteration depends on the load (other jobs on the "
+        "cores: load average); the counts per iteration do not:", "",
+        *harness.table(["run", "stop on the edge", "SNES reason", "iterations",
+                        "‖∇E‖ first → last", "stalled from", "a move along −∇E violates",
+                        "largest node's share of ‖∇E‖", "wall (s)", "s / iteration",
+                        "factorisations / iteration", "energies / iteration",
+                        "factorisation share", "load average"], solves)]
+    if reruns:
+        lines += ["", f"Whole runs again with the stop on the edge on ({RULE} iterations), "
+                  "against the original:", "",
+                  *harness.table(["run", "", "status", "rows", "Π at the end",
+                                  "rejected steps", "their iterations",
+                                  "accepted states' iterations", "wall (s)"], reruns)]
     out = harness.output_dir(NAME)
     return [harness.write_report(out / "branch_end.md", lines, args.force)]
 

@@ -325,3 +325,66 @@ def test_a_residual_that_is_not_finite_ends_the_energy_phase():
         reason = eq._phase1_converged(snes, 1, (0.0, 0.0, bad))
         assert reason == expected and reason < 0
     eq.close()
+
+
+class _Wall:
+    """One dof kept below ``limit`` (fraction to the boundary 0.9) and pulled towards it by a
+    constant force: past the wall the energy would keep falling, as where node pairs let a
+    surface node press into another particle."""
+
+    def __init__(self, dof: int, limit: float, force: float):
+        self.dof, self.limit, self.force = dof, limit, force
+
+    def update(self, u):
+        self.x = u.x.array[self.dof]
+
+    def energy(self):
+        return -self.force * self.x
+
+    def add_residual(self, b):
+        b.array[self.dof] -= self.force
+
+    def add_jacobian(self, A):
+        pass
+
+    def insert_sparsity(self, pattern):
+        pass
+
+    def max_step(self, u, du):
+        move = du.x.array[self.dof]
+        gap = self.limit - u.x.array[self.dof]
+        return 1.0 if move <= 0.9 * gap else 0.9 * gap / move  # inf gap: 1
+
+    def admissible(self):
+        return self.x < self.limit
+
+
+@pytest.mark.parametrize("room", [0.01, 10.0])
+def test_a_solve_pressed_onto_the_edge_of_the_model_stops_early(room, monkeypatch):
+    # a free disk, swollen, with its rightmost node pulled outwards: with room the pull finds
+    # an equilibrium; against a wall just beyond the node the iterates converge onto the wall
+    # with the gradient finite, and the solve must say so within a few iterations of getting
+    # there, not spend its budget
+    from hydrogel_dolfinx.solver import minimiser
+
+    monkeypatch.setattr(minimiser, "PINNED_ITERATIONS", 5)
+    comm = MPI.COMM_SELF
+    mesh = disk_mesh(comm, h=0.2)
+    V = fem.functionspace(mesh, ("Lagrange", 1, (2,)))
+    u = fem.Function(V)
+    stretch = np.sqrt(free_swelling_ratio(1 / 20))
+    u.interpolate(lambda x: (stretch - 1.0) * np.vstack([x[0] - 0.3, x[1] + 0.2]))
+    x = V.tabulate_dof_coordinates()[:, 0]
+    right, left = int(np.argmax(x)), int(np.argmin(x))
+    wall = _Wall(2 * right, u.x.array[2 * right] + room, force=0.5)
+    hold = _Wall(2 * left, np.inf, force=-0.5)  # no net force: the disk stays put
+    eq = Equilibrium(u, _energy(u, 1 / 20), items=[JacobianDomain(u), wall, hold])
+    result = eq.solve()
+    if room > 1.0:
+        assert result.converged and not result.pinned
+    else:
+        assert not result.converged and result.pinned and result.reason < 0
+        assert result.iterations < 40
+        assert wall.limit - 1e-3 < u.x.array[2 * right] < wall.limit  # pressed onto the wall
+        assert result.residual_norm > 0.1  # the pull is not balanced there
+    eq.close()

@@ -20,6 +20,13 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
 * **Steps the items accept.** Before the line search the step is shortened to the smallest
   ``max_step`` of the items (the J > 1 domain: fraction to the boundary; contact: no pair may
   close by more than half); a trial state that an item finds inadmissible has energy +∞.
+  Where the energy keeps falling across that edge (node pairs let a surface node press into
+  another particle between two of its nodes), the iterates converge onto the edge with
+  ‖∇E‖ finite: with ``PINNED_ITERATIONS`` set (off by default), once that many steps in a
+  row are cut by an item, leave ‖∇E‖
+  unchanged (1 %) and gain at most ``PINNED_RATIO`` of the energy of the step before (the
+  contact's step limit halves the gap each time), no equilibrium is near and the solve fails
+  (``SolveResult.pinned``) instead of spending its budget there.
 * **Energy line search, then polish.** Phase 1 backtracks on the energy; it also carries
   soft modes (a particle leaving a contact) to their end. Once the energy decrease of a step
   drops below round-off, its line search stalls and phase 2 finishes without the energy:
@@ -65,6 +72,12 @@ __all__ = ["Equilibrium", "SolveResult"]
 _NOT_FINITE = getattr(PETSc.SNES.ConvergedReason, "DIVERGED_FUNCTION_NANORINF", None)
 if _NOT_FINITE is None:
     _NOT_FINITE = PETSc.SNES.ConvergedReason.DIVERGED_FNORM_NAN
+# a solve pressed onto the edge of the admissible set (module docstring): the iterations
+# that tell it (None: never stopped there — the default until whole ensembles have been
+# compared with it on), how little ‖∇E‖ may change over them, the energy gain ratio
+PINNED_ITERATIONS: int | None = None
+PINNED_CHANGE = 0.01
+PINNED_RATIO = 0.75
 
 
 @dataclass
@@ -79,6 +92,7 @@ class SolveResult:
     inertia: tuple[int, int, int] | None = None
     shifts: list[float] = field(default_factory=list)
     phase_iterations: tuple[int, int] = (0, 0)
+    pinned: bool = False  # stopped on the edge of the admissible set (module docstring)
 
     def raise_if_failed(self) -> SolveResult:
         if not self.converged:
@@ -157,6 +171,10 @@ class Equilibrium:
         self._linear_failed = False
         self._phase = 1
         self._energy_history: list[float] = []
+        self._norm_history: list[float] = []
+        self._cut = False  # the last step was shortened by an item's max_step
+        self._pinned = 0  # consecutive iterations pressed onto the edge
+        self.pinned = False
         self.last_inertia: tuple[int, int, int] | None = None
 
     def _lumped_mass(self, V, v) -> PETSc.Vec:
@@ -308,6 +326,7 @@ class Equilibrium:
         for item in self.items:
             alpha = min(alpha, item.max_step(self.u, self._step))
         alpha = self.comm.allreduce(alpha, MPI.MIN)
+        self._cut = alpha < 1.0
         if alpha < 1.0:
             y.scale(alpha)
 
@@ -331,9 +350,27 @@ class Equilibrium:
             noise = 1e3 * np.finfo(float).eps * max(abs(energy), 1.0)
             if history[-2] - energy <= noise:
                 return Reason.CONVERGED_ITS
+        if self._pressed_onto_edge(fnorm):
+            self.pinned = True
+            return Reason.DIVERGED_LINE_SEARCH
         if it >= self.max_it:
             return Reason.DIVERGED_MAX_IT
         return Reason.ITERATING
+
+    def _pressed_onto_edge(self, fnorm: float) -> bool:
+        """The iterates converge onto the edge of the admissible set, not to a stationary
+        point: PINNED_ITERATIONS cut steps in a row, each leaving ‖∇E‖ within PINNED_CHANGE
+        and gaining at most PINNED_RATIO of the energy of the one before."""
+        history, norms = self._energy_history, self._norm_history
+        norms.append(fnorm)
+        if PINNED_ITERATIONS is None:
+            return False
+        shrinking = (len(history) > 2 and history[-2] - history[-1]
+                     <= PINNED_RATIO * (history[-3] - history[-2]))
+        flat = len(norms) > 1 and abs(norms[-1] - norms[-2]) <= PINNED_CHANGE * norms[-1]
+        pressed = self._cut and flat and shrinking and fnorm > self.polish_atol
+        self._pinned = self._pinned + 1 if pressed else 0
+        return self._pinned >= PINNED_ITERATIONS
 
     def _snes(self, phase: int) -> PETSc.SNES:
         """The SNES of ``phase``, made once: destroying a SNES would reset the shared KSP
@@ -361,6 +398,8 @@ class Equilibrium:
         snes.setJacobian(self._jacobian, self._A, self._A)
         self._linear_failed = False
         self._energy_history = []
+        self._norm_history: list[float] = []
+        self._cut, self._pinned = False, 0
         return snes
 
     def close(self) -> None:
@@ -410,6 +449,7 @@ class Equilibrium:
         """Minimise from the current ``u``; ``u`` holds the final iterate."""
         t0 = time.perf_counter()
         self.shifts = []
+        self.pinned = False
         self.negative_curvature_seen = 0
         self._last_correction = 0.0  # no state carried between solves: runs can resume
         self.u.x.petsc_vec.copy(self._x)
@@ -433,6 +473,7 @@ class Equilibrium:
             inertia=self.last_inertia,
             shifts=list(self.shifts),
             phase_iterations=(iters[0], iters[1]),
+            pinned=self.pinned,
         )
 
     # -- stability of the current state --------------------------------------------------------
