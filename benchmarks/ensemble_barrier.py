@@ -126,8 +126,8 @@ def _figure(data: dict, runs: dict, pairs: dict, small: dict, edges, path: Path)
     fig = Figure(figsize=(4.0 * len(texts), 3.8), layout="constrained")
     axes = np.atleast_1d(fig.subplots(1, len(texts), sharey=True))
     sets = ((pairs, "node pairs, N = 36", "C0", "o-"),
-            (runs, "smooth barrier d̂ = 0.03, N = 36", "C3", "s-"),
-            (small, "smooth barrier d̂ = 0.03, N = 16", "C2", "^--"))
+            (runs, r"smooth barrier $\hat d$ = 0.03, N = 36", "C3", "s-"),
+            (small, r"smooth barrier $\hat d$ = 0.03, N = 16", "C2", "^--"))
     for ax, text in zip(axes, texts, strict=True):
         for group, label, color, fmt in sets:
             bins = [b for b in _bins(group.get(text, []), edges) if b["count"] > 1]

@@ -254,9 +254,10 @@ def _collapse(runs: dict, by_material: dict, edges, top: float) -> list[str]:
     rows, spreads = [], []
     for lo, hi in zip(edges[:-1], edges[1:], strict=True):
         row = [by_material[m].get(lo) for m in sorted(by_material, reverse=True)]
-        values = [b["mean"] for b in row if b is not None and b["count"] > 0]
+        # the means the table shows (two states or more), of every NΩ, and at least two NΩ
+        values = [b["mean"] for b in row if b is not None and b["count"] > 1]
         spread = np.nan
-        if lo >= 1.0 and len(values) == len(by_material):
+        if lo >= 1.0 and len(values) == len(by_material) > 1:
             spread = (max(values) - min(values)) / np.mean(values)
             spreads.append(spread)
         rows.append([f"{lo:g}–{hi:g}", *(f"{b['mean']:.3f} ± {b['stderr']:.3f} ({b['count']})"

@@ -46,6 +46,8 @@ class Benchmark:
 
 # in the order they run: savings quotes resolution's data, resolution_ensemble reuses the
 # runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots,
+# branch_end its failed runs, ensemble_barrier sets its runs beside the node-pair ensemble's
+# and contact_models',
 # fixed_barrier the snapshots of contact_models (mu_certificate its data, newton_budget its
 # node-pair runs as the reference), paper_solver the runs of paper_definitions
 BENCHMARKS = (
@@ -66,6 +68,8 @@ BENCHMARKS = (
               ("core_shell_free.png", "core_shell_last.png")),
     Benchmark("ensemble_statistics", "Ensemble statistics, N = 36", ("ensemble_N36.md",),
               ("shear_modulus_N36.png",), ("ensemble_N36.md",)),
+    Benchmark("branch_end", "Where and why a node-pair branch ends, and what its end costs",
+              ("branch_end.md",)),
     Benchmark("facet_statistics", "Facet kinematics and local pressure",
               ("facet_statistics.md",), (), ("facet_statistics.md", "facet_statistics.csv")),
     Benchmark("profile", "Where the time of a compression goes", ("profile.md",)),
@@ -74,6 +78,8 @@ BENCHMARKS = (
     Benchmark("engine", "The engine before and after the speed work", ("engine.md",)),
     Benchmark("contact_models", "Contact models: the barrier as d̂ → 0 beside node pairs",
               ("contact_models.md",), ("contact_models.png", "skin_free.png")),
+    Benchmark("ensemble_barrier", "Ensemble statistics, N = 36, with the smooth barrier",
+              ("ensemble_barrier_N36.md",), ("mu_contact_N36.png",)),
     Benchmark("newton_budget", "The Newton budget on a node-pair ensemble",
               ("newton_budget.md",)),
     Benchmark("rerun", "Campaign runs redone on another CPU and ipctk build", ("rerun.md",)),
