@@ -100,9 +100,24 @@ def _edge_probe(model) -> dict:
             "largest_nodal_share": float(nodal.max() / max(np.linalg.norm(g), 1e-300))}
 
 
-def _solve(model, timers, start) -> dict:
-    """One solve from ``start`` (u, box), timed; the record of ``_replay``."""
-    model.set_state(*start)
+def _start(model, path: Path, step: float, tangent: bool) -> None:
+    """The start of the step ``step`` after the checkpoint of ``path``, made as the run made
+    it: contact lists built afresh at the accepted state (before and after its tangent, as
+    around μ), the affine map, the predictor. Each solve starts from here, so that the lists
+    of an earlier solve do not carry into the round-off of the next."""
+    from hydrogel_dolfinx.protocols.tangent import compression_tangent, predicted_start
+
+    model.load_state(path / "checkpoint.npz")
+    model.contact.rebuild_candidates()
+    w = compression_tangent(model) if tangent else None
+    model.contact.rebuild_candidates()
+    s = math.exp(-step)
+    model.deform_affine([s, s])
+    predicted_start(model, step, w)
+
+
+def _solve(model, timers) -> dict:
+    """One solve from the current state, timed; the record of ``_replay``."""
     norms: list[float] = []
     model.solver.monitor = lambda phase, it, fnorm: norms.append(float(fnorm))
     before = (dict(timers.own), dict(timers.calls))
@@ -123,7 +138,6 @@ def _replay(path: Path, timers) -> dict:
     with the stop on the edge of the admissible set (``PINNED_ITERATIONS``)."""
     from hydrogel_dolfinx.model import PackingModel
     from hydrogel_dolfinx.protocols.stepping import CompressionControl, StepController
-    from hydrogel_dolfinx.protocols.tangent import compression_tangent, predicted_start
     from hydrogel_dolfinx.solver import minimiser
 
     info = json.loads((path / "run.json").read_text())
@@ -135,15 +149,13 @@ def _replay(path: Path, timers) -> dict:
     default = minimiser.PINNED_ITERATIONS
     try:
         step = StepController(control, delta).propose(rows)
-        w = compression_tangent(model) if control.predictor == "tangent" else None
-        s = math.exp(-step)
-        model.deform_affine([s, s])
-        predicted_start(model, step, w)
-        start = model.get_state()
+        tangent = control.predictor == "tangent"
         minimiser.PINNED_ITERATIONS = None
-        without = _solve(model, timers, start)
+        _start(model, path, step, tangent)
+        without = _solve(model, timers)
         minimiser.PINNED_ITERATIONS = RULE
-        with_rule = _solve(model, timers, start)
+        _start(model, path, step, tangent)
+        with_rule = _solve(model, timers)
     finally:
         minimiser.PINNED_ITERATIONS = default
         model.close()

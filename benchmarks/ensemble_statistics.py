@@ -66,7 +66,12 @@ def _pct(x: float) -> str:
 def _ensemble(args, out: Path, extra: Sequence[str] = ()) -> dict:
     """Run the ensemble command (with the options ``extra``) on ``args.ranks`` ranks, one
     member per rank; its record."""
-    fresh = not any(out.glob("*/run.json"))
+    from hydrogel_dolfinx.cli import parse_seeds
+    from hydrogel_dolfinx.protocols.ensemble import run_dir
+
+    # fresh: none of the requested members had started (other members may be in the folder)
+    fresh = not any((run_dir(out, args.n, t, s) / "run.json").exists()
+                    for s in parse_seeds(args.seeds) for t in args.n_omega.split(","))
     cmd = [sys.executable, "-m", "hydrogel_dolfinx.cli", "ensemble", "--ranks-per-run", "1",
            "--n", str(args.n), "--seeds", args.seeds, "--n-omega", args.n_omega,
            "--target-pressure", f"{TARGET:g}", *extra, "--out", str(out)]
@@ -351,7 +356,7 @@ def _invocation_lines(data: dict) -> list[str]:
         return []
     parts = [f"{c['wall_s']:.0f} s on {c['ranks']} rank(s)"
              + (f" (seeds {c['seeds']}, NΩ = {c['n_omega']})" if "seeds" in c else "") + ", "
-             f"{'from an empty folder' if c['fresh'] else 'resuming'} "
+             f"{'its members new' if c['fresh'] else 'resuming'} "
              f"({harness.machine_line(c['machine'])})" for c in calls]
     total = sum(c["wall_s"] for c in calls)
     return ["", "Wall time of the ensemble command (one member per rank): "
