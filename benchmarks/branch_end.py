@@ -24,6 +24,7 @@ folder are kept), so runs of several machines and folders can be collected.
 import hydrogel_dolfinx  # noqa: F401
 
 # isort: on
+import fcntl
 import importlib.util
 import json
 import math
@@ -55,6 +56,9 @@ def options(p) -> None:
                    help="folder of run directories (default: the node-pair N = 36 ensemble)")
     p.add_argument("--rerun", action="store_true",
                    help="also run each failed run again, whole, with the stop on the edge on")
+    p.add_argument("--completed", action="store_true",
+                   help="also run the completed runs again, whole, with the stop on")
+    p.add_argument("--only", default="", help="run names to take, comma-separated")
 
 
 def _reason_name(reason: int) -> str:
@@ -171,7 +175,7 @@ def _replay(path: Path, timers) -> dict:
         "without_rule": without, "with_rule": with_rule, "machine": harness.machine()}
 
 
-def _rerun(path: Path) -> dict:
+def _rerun(path: Path, key: str) -> dict:
     """The whole run of ``path`` again with the stop on the edge on (into OUT/runs, resumed
     if there), compared row by row with the original."""
     from hydrogel_dolfinx.analysis.statistics import load_run
@@ -181,7 +185,7 @@ def _rerun(path: Path) -> dict:
     from hydrogel_dolfinx.solver import minimiser
 
     info = json.loads((path / "run.json").read_text())
-    out = harness.output_dir(NAME) / "runs" / path.name
+    out = harness.output_dir(NAME) / "runs" / key
     config = PackingConfig.from_dict(info["parameters"]["config"])
     control = CompressionControl.from_dict(info["parameters"]["control"])
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -213,33 +217,51 @@ def _rerun(path: Path) -> dict:
             "machine": harness.machine()}
 
 
+def _key(folder: Path, path: Path) -> str:
+    """A run's record name: its ensemble folder and its own (ensembles share run names)."""
+    return f"{Path(folder).resolve().parent.name}/{path.name}"
+
+
 def run(args) -> None:
     timing = _timing()
     timers = timing.Timers()
     timing._install(timers)
-    failed = []
+    chosen = []
     for path in sorted(Path(args.runs).glob("*/run.json")):
         status = json.loads(path.read_text()).get("status", "")
+        if args.only and path.parent.name not in args.only.split(","):
+            continue
         if status.startswith("failed") and (path.parent / "checkpoint.npz").exists():
-            failed.append(path.parent)
-    if not failed:
+            chosen.append((path.parent, True))
+        elif status == "completed" and args.completed:
+            chosen.append((path.parent, False))
+    if not chosen:
         raise harness.HarnessError(f"{harness.relative(Path(args.runs))}: no failed run with "
-                                   "a checkpoint to replay")
-    for path in failed:
-        print(f"{path.name}: replaying its last step", flush=True)
-        record = _replay(path, timers) | {"runs_in": harness.relative(Path(args.runs))}
-        if args.rerun:
-            print(f"{path.name}: the whole run again", flush=True)
-            record["rerun"] = _rerun(path)
-        # read again before each write: nothing measured earlier is lost
-        data = harness.read_data(NAME, required=False) or {"runs": {}}
-        kept = data["runs"].get(path.name, {})
-        if "rerun" in kept and "rerun" not in record:
-            record["rerun"] = kept["rerun"]
-        data["runs"][path.name] = record
-        data["runs"] = dict(sorted(data["runs"].items(),
-                                   key=lambda kv: (kv[1]["seed"], -kv[1]["n_omega"])))
-        harness.write_data(NAME, data)
+                                   "a checkpoint to replay (nor completed ones, with "
+                                   "--completed)")
+    for path, failed in chosen:
+        key = _key(args.runs, path)
+        info = json.loads((path / "run.json").read_text())
+        record = {"n_omega": float(info["parameters"]["config"]["n_omega"]),
+                  "seed": int(info["parameters"]["config"]["seed"]),
+                  "contact": info["parameters"]["config"]["contact"],
+                  "status": info.get("status")}
+        if failed:
+            print(f"{key}: replaying its last step", flush=True)
+            record |= _replay(path, timers)
+        if args.rerun or not failed:
+            print(f"{key}: the whole run again", flush=True)
+            record["rerun"] = _rerun(path, key)
+        record["runs_in"] = harness.relative(Path(args.runs))
+        # read again before each write, under a lock: nothing measured earlier, or by an
+        # invocation beside this one, is lost
+        with open(harness.data_path(NAME, ".lock"), "w") as lock:
+            fcntl.flock(lock, fcntl.LOCK_EX)
+            data = harness.read_data(NAME, required=False) or {"runs": {}}
+            data["runs"][key] = data["runs"].get(key, {}) | record
+            data["runs"] = dict(sorted(data["runs"].items(), key=lambda kv: (
+                kv[0].split("/")[0], kv[1]["seed"], -kv[1]["n_omega"])))
+            harness.write_data(NAME, data)
 
 
 def _per_iteration(solve: dict, label: str) -> float:
@@ -265,6 +287,19 @@ def report(args) -> list:
     data = harness.read_data(NAME)
     runs, solves, reruns = [], [], []
     for name, r in data["runs"].items():
+        if "rerun" in r:
+            x = r["rerun"]
+            for label in ("original", "rerun"):
+                o = x[label]
+                reruns.append([name, r.get("contact", "node-pair"), label, o["status"],
+                               str(o["rows"]), f"{o['last_pressure']:.4f}",
+                               str(o["rejected_steps"]), str(o["rejected_iterations"]),
+                               str(o["iterations"]), f"{o['wall_s']:.0f}"])
+            reruns.append([name, "", "rerun against original", "", f"{x['common_rows']} common",
+                           f"largest relative ΔΠ {x['max_rel_pressure_change']:.1e}", "", "",
+                           "", f"largest Δμ {x['max_mu_change']:.1e}"])
+        if "without_rule" not in r:  # a completed run: rerun only
+            continue
         acc = r["accepted"]
         runs.append([name, r["status"], f"{r['last_pressure']:.3f}",
                      f"{r['last_stretch_ratio']:.1f}", f"{r['step']:.3g}",
@@ -273,18 +308,8 @@ def report(args) -> list:
                      f"{r['run_wall_s'] - acc['wall_s'] - acc['mu_s']:.0f} of "
                      f"{r['run_wall_s']:.0f}"])
         solves += [_solve_row(name, r, "without_rule"), _solve_row(name, r, "with_rule")]
-        if "rerun" in r:
-            x = r["rerun"]
-            for label in ("original", "rerun"):
-                o = x[label]
-                reruns.append([name, label, o["status"], str(o["rows"]),
-                               f"{o['last_pressure']:.4f}", str(o["rejected_steps"]),
-                               str(o["rejected_iterations"]), str(o["iterations"]),
-                               f"{o['wall_s']:.0f}"])
-            reruns.append([name, "rerun against original", "", f"{x['common_rows']} common",
-                           f"largest |ΔΠ|/Π {x['max_rel_pressure_change']:.1e}", "", "",
-                           "", f"largest |Δμ| {x['max_mu_change']:.1e}"])
-    machines = sorted({harness.machine_line(r["machine"]) for r in data["runs"].values()})
+    machines = sorted({harness.machine_line(r.get("machine") or r["rerun"]["machine"])
+                       for r in data["runs"].values()})
     lines = [
         f"Runs that ended failed, replayed from their checkpoints ({'; '.join(machines)}); "
         "the step is the one the controller proposed after the last accepted state.", "",
@@ -304,8 +329,9 @@ def report(args) -> list:
                         "factorisation share", "load average"], solves)]
     if reruns:
         lines += ["", f"Whole runs again with the stop on the edge on ({RULE} iterations), "
-                  "against the original:", "",
-                  *harness.table(["run", "", "status", "rows", "Π at the end",
+                  "against the original (failed runs, and completed ones with "
+                  "`--completed`):", "",
+                  *harness.table(["run", "contact", "", "status", "rows", "Π at the end",
                                   "rejected steps", "their iterations",
                                   "accepted states' iterations", "wall (s)"], reruns)]
     out = harness.output_dir(NAME)
