@@ -24,7 +24,6 @@ folder are kept), so runs of several machines and folders can be collected.
 import hydrogel_dolfinx  # noqa: F401
 
 # isort: on
-import fcntl
 import importlib.util
 import json
 import math
@@ -32,6 +31,7 @@ import os
 import time
 from pathlib import Path
 
+import ensemble_statistics as es
 import harness
 import numpy as np
 
@@ -255,8 +255,7 @@ def run(args) -> None:
         record["runs_in"] = harness.relative(Path(args.runs))
         # read again before each write, under a lock: nothing measured earlier, or by an
         # invocation beside this one, is lost
-        with open(harness.data_path(NAME, ".lock"), "w") as lock:
-            fcntl.flock(lock, fcntl.LOCK_EX)
+        with es._locked(harness.data_path(NAME, ".lock")):
             data = harness.read_data(NAME, required=False) or {"runs": {}}
             data["runs"][key] = data["runs"].get(key, {}) | record
             data["runs"] = dict(sorted(data["runs"].items(), key=lambda kv: (

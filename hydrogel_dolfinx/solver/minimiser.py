@@ -22,11 +22,11 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
   close by more than half); a trial state that an item finds inadmissible has energy +∞.
   Where the energy keeps falling across that edge (node pairs let a surface node press into
   another particle between two of its nodes), the iterates converge onto the edge with
-  ‖∇E‖ finite: with ``PINNED_ITERATIONS`` set (off by default), once that many steps in a
-  row are cut by an item, leave ‖∇E‖
-  unchanged (1 %) and gain at most ``PINNED_RATIO`` of the energy of the step before (the
-  contact's step limit halves the gap each time), no equilibrium is near and the solve fails
-  (``SolveResult.pinned``) instead of spending its budget there.
+  ‖∇E‖ finite. With ``PINNED_ITERATIONS`` set (off by default), once that many steps in a
+  row are cut by an item, leave ‖∇E‖ unchanged (1 %) and gain at most ``PINNED_RATIO`` of
+  the energy of the step before (the contact's step limit halves the gap each time), no
+  equilibrium is near, and the solve fails (``SolveResult.pinned``) instead of spending its
+  budget there.
 * **Energy line search, then polish.** Phase 1 backtracks on the energy; it also carries
   soft modes (a particle leaving a contact) to their end. Once the energy decrease of a step
   drops below round-off, its line search stalls and phase 2 finishes without the energy:
@@ -171,7 +171,7 @@ class Equilibrium:
         self._linear_failed = False
         self._phase = 1
         self._energy_history: list[float] = []
-        self._norm_history: list[float] = []
+        self._last_fnorm = np.inf  # ‖∇E‖ at the iteration before
         self._cut = False  # the last step was shortened by an item's max_step
         self._pinned = 0  # consecutive iterations pressed onto the edge
         self.pinned = False
@@ -361,13 +361,13 @@ class Equilibrium:
         """The iterates converge onto the edge of the admissible set, not to a stationary
         point: PINNED_ITERATIONS cut steps in a row, each leaving ‖∇E‖ within PINNED_CHANGE
         and gaining at most PINNED_RATIO of the energy of the one before."""
-        history, norms = self._energy_history, self._norm_history
-        norms.append(fnorm)
+        last, self._last_fnorm = self._last_fnorm, fnorm
         if PINNED_ITERATIONS is None:
             return False
+        history = self._energy_history
         shrinking = (len(history) > 2 and history[-2] - history[-1]
                      <= PINNED_RATIO * (history[-3] - history[-2]))
-        flat = len(norms) > 1 and abs(norms[-1] - norms[-2]) <= PINNED_CHANGE * norms[-1]
+        flat = abs(fnorm - last) <= PINNED_CHANGE * fnorm
         pressed = self._cut and flat and shrinking and fnorm > self.polish_atol
         self._pinned = self._pinned + 1 if pressed else 0
         return self._pinned >= PINNED_ITERATIONS
@@ -398,8 +398,7 @@ class Equilibrium:
         snes.setJacobian(self._jacobian, self._A, self._A)
         self._linear_failed = False
         self._energy_history = []
-        self._norm_history: list[float] = []
-        self._cut, self._pinned = False, 0
+        self._last_fnorm, self._cut, self._pinned = np.inf, False, 0
         return snes
 
     def close(self) -> None:
