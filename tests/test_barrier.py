@@ -191,9 +191,10 @@ def test_one_pair_energy_by_hand():
     np.testing.assert_array_equal(pb.active_pairs(), [[4, 2]])
     assert pb.min_distance() == pytest.approx(d, rel=1e-12)
     assert pb.contacts() == {(0, 1)} and pb.self_contacts() == 0
-    threads = ipctk.get_num_threads()
     pb.hessian()
-    assert ipctk.get_num_threads() == threads  # serial_ipctk restores the thread count
+    # one ipctk thread, before and after an evaluation: a worker left in TBB's arena could
+    # take a task that calls back into Python and wait for the GIL forever
+    assert ipctk.get_num_threads() == 1
 
 
 def assert_matches_oracle(pb, found, x, rest, rings, box, dhat):

@@ -184,10 +184,12 @@ def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
     # resumed and extended: the rows already there stay, the new ones follow (on the plain
     # barrier the extension passes a rearrangement with cut steps; further on, to φ = 1.4,
     # a second one alone took as long as the rest of this module)
-    rows = compress(config, CompressionControl(target_pressure=None, target_phi=1.33,
+    # (the run's last state may overshoot φ = 1.3 by a step: the target follows it)
+    target = before[-1]["phi"] + 0.02
+    rows = compress(config, CompressionControl(target_pressure=None, target_phi=target,
                                                shear_eps=None),
                     run, comm=MPI.COMM_SELF, progress=False, resume=True)
-    assert rows[-1]["phi"] >= 1.33 and len(rows) > len(before)
+    assert rows[-1]["phi"] >= target and len(rows) > len(before)
     assert [r["phi"] for r in rows[: len(before)]] == [r["phi"] for r in before]
     assert all(r["snes_reason"] > 0 and r["negative_eigenvalues"] == 0 for r in rows)
     assert all(r["min_gap_over_dhat"] > 0 for r in rows)

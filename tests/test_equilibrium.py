@@ -327,6 +327,70 @@ def test_a_residual_that_is_not_finite_ends_the_energy_phase():
     eq.close()
 
 
+def test_the_line_search_energy_is_the_change_resolved_below_the_energys_own_round_off():
+    # nine swollen particles of the softest network (NΩ = 1/754): |E| ≈ 3e4 NkT. Along a
+    # direction from the start of a solve the exact change is the integral of ∇E·d (6-point
+    # Gauss: exact to round-off for these short paths); the difference of two energies cannot
+    # beat about one unit in the last place of E (it measures 13–20 of them here), the
+    # line-search energy must
+    from hydrogel_dolfinx.config import PackingConfig
+    from hydrogel_dolfinx.model import PackingModel
+
+    model = PackingModel(PackingConfig(n=3, seed=3, n_omega=1 / 754, surface_spacing=0.1),
+                         MPI.COMM_SELF)
+    eq = model.solver
+    model.deform_affine([0.99, 0.99])
+    assert eq.solve().converged
+    u0 = model.u.x.array.copy()
+    n = eq.assemble_residual().array.size
+    d = np.random.default_rng(0).standard_normal(n) * 1e-3
+
+    def at(t):
+        model.u.x.array[:] = u0
+        model.u.x.array[:n] += t * d
+        model.u.x.scatter_forward()
+        eq.refresh()
+
+    at(0.0)
+    energy, change = eq.energy(), eq.energy_change()
+    ulp = np.finfo(float).eps * abs(energy)
+    assert abs(change - (energy - eq._E_start)) <= 1e3 * ulp  # the change from the start
+    nodes, weights = np.polynomial.legendre.leggauss(6)
+    errors = []
+    for t in (1e-2, 1e-3, 1e-4, 1e-5, 1e-6):
+        exact = 0.0
+        for x, w in zip(nodes, weights, strict=True):
+            at(0.5 * t * (x + 1.0))
+            exact += 0.5 * t * w * (eq.assemble_residual().array @ d)
+        at(t)
+        errors.append(abs(eq.energy_change() - change - exact) / ulp)
+    assert max(errors) < 1.0, errors
+    model.close()
+
+
+def test_a_tolerance_below_the_residuals_round_off_is_met_at_that_floor_within_the_window():
+    # a free disk converges far below atol = 1e-9, to about half the round-off floor of its
+    # residual; with atol under the floor no Newton step meets SNES's own test (the line
+    # search fails), so the tests accept the floor where it is within FLOOR_WINDOW of atol
+    from hydrogel_dolfinx.solver.minimiser import FLOOR_WINDOW
+
+    u, eq = _swelling_disk(MPI.COMM_WORLD, 1 / 20)
+    assert eq.solve().converged
+    floor = eq.residual_floor()
+    assert 0 < floor < 1e-9
+    for fraction, accepted in ((1 / 3, True), (1 / (3 * FLOOR_WINDOW), False)):
+        eq.atol = fraction * floor
+        u.x.array[:] *= 1.01
+        u.x.scatter_forward()
+        eq.refresh()
+        result = eq.solve()
+        assert result.converged is accepted
+        if accepted:
+            assert result.reason > 0 and result.residual_floor is not None
+            assert eq.atol < result.residual_norm <= result.residual_floor
+    eq.close()
+
+
 class _Wall:
     """One dof kept below ``limit`` (fraction to the boundary 0.9) and pulled towards it by a
     constant force: past the wall the energy would keep falling, as where node pairs let a

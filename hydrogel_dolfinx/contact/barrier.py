@@ -50,9 +50,13 @@ How ``ipctk`` (1.6.1) computes exactly this (probed; the tests check each fact)
   is exactly ``b`` on the distance. Two pitfalls: the Python object must outlive the potential
   (a temporary gives "Tried to call pure virtual function"), and ipctk's TBB workers cannot take
   the GIL held by the calling thread, so with more than one ipctk thread the evaluation
-  deadlocks; :func:`serial_ipctk` runs the potential on one thread. The Python callback costs
-  about 1.7 us per collision per Hessian (2048 vertices, 1247 collisions: Hessian 3.2 ms, the
-  C++ barrier 1.1 ms). Builds, CCD and filters stay parallel (no Python callbacks).
+  deadlocks. Lowering the count around each evaluation is not enough: workers that a parallel
+  build or CCD left in TBB's arena can still take a task of the next, serial, evaluation (a
+  16-particle run hung so at its 62nd state: a TBB worker inside ``BarrierPotential::gradient``
+  waiting for the GIL, the main thread waiting for the worker). So this module sets one ipctk
+  thread for the whole process on import, before any parallel call, and :func:`serial_ipctk`
+  only re-asserts it. The Python callback costs about 1.7 us per collision per Hessian (2048
+  vertices, 1247 collisions: Hessian 3.2 ms, the C++ barrier 1.1 ms).
 * ``NormalCollisions.use_area_weighting = True`` (``IPC`` set) gives an edge–vertex collision
   the weight ``vertex_area(v) / 2`` (the half is the convergent formulation's: both sides of a
   contact count); vertex–vertex collisions (closest point at an edge end) are merged per vertex
@@ -157,6 +161,10 @@ __all__ = [
     "vertex_weights",
 ]
 
+# one ipctk (TBB) thread in this process, from before its first parallel call: a worker thread
+# must never exist to take a task that calls back into Python (module docstring)
+ipctk.set_num_threads(1)
+
 # the eight lattice shifts of the ghost images, s != (0, 0)
 _SHIFTS = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1) if (i, j) != (0, 0)])
 
@@ -236,13 +244,11 @@ class DistanceBarrier(ipctk.Barrier):
 
 @contextmanager
 def serial_ipctk() -> Iterator[None]:
-    """Run ipctk on one thread: its TBB workers would deadlock on a Python callback's GIL."""
-    n = ipctk.get_num_threads()
-    ipctk.set_num_threads(1)
-    try:
-        yield
-    finally:
-        ipctk.set_num_threads(n)
+    """Evaluate on one ipctk thread: a TBB worker would deadlock on a Python callback's GIL.
+    The count stays one afterwards (module docstring: restoring it let workers back in)."""
+    if ipctk.get_num_threads() != 1:
+        ipctk.set_num_threads(1)
+    yield
 
 
 def ring_edges(rings: Sequence[ArrayLike], n: int) -> tuple[NDArray[np.int64], NDArray[np.int64]]:

@@ -65,10 +65,6 @@ class BarrierItem:
                  margin: float = 0.9, smooth: bool = False):
         if V.ufl_element().embedded_superdegree != 1:
             raise ValueError("the barrier contact acts on P1 surfaces: use degree 1")
-        if V.mesh.comm.size > 1:  # every rank runs the kernel: no threads on top of ranks
-            import ipctk
-
-            ipctk.set_num_threads(1)
         self.law = law
         self.margin = margin
         self.surface = Surface(V, mesh_data, n_particles)

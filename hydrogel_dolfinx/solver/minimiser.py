@@ -27,7 +27,11 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
   the energy of the step before (the contact's step limit halves the gap each time), no
   equilibrium is near, and the solve fails (``SolveResult.pinned``) instead of spending its
   budget there.
-* **Energy line search, then polish.** Phase 1 backtracks on the energy; it also carries
+* **Energy line search, then polish.** Phase 1 backtracks on the energy change from the
+  solve's start, integrated as one pointwise difference ``∫ W(F(u)) − W(F(u₀)) dX``: the
+  energy itself (about 10⁵ NkT at 36 particles, mostly the mixing term of the swollen gel)
+  has a round-off near 10⁻⁹, as large as the gain of a Newton step near jamming, where the
+  line search would otherwise compare noise; the difference is exact to about 10⁻¹². It also carries
   soft modes (a particle leaving a contact) to their end. Once the energy decrease of a step
   drops below round-off, its line search stalls and phase 2 finishes without the energy:
   phase 2 takes plain Newton steps (no inertia correction) under a residual-norm line search,
@@ -40,7 +44,11 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
 
 A solve is accepted only if SNES's converged reason is positive at the absolute residual
 tolerance ``atol`` (ℓ² norm of the nodal force vector, in NkT × dry length) and every item
-finds the final state admissible.
+finds the final state admissible. Where ‖∇E‖ cannot get that low in double precision —
+a stiff barrier at high pressure: round-off of one unit in the last place of the unknowns
+moves the contact forces by about 1e-9 — the convergence tests accept ‖∇E‖ up to that
+floor, measured at the iterate (:meth:`Equilibrium.residual_floor`), and never above
+``FLOOR_WINDOW × atol``.
 
 The Hessian matrix and its LDLᵀ analysis are kept from one solve to the next while no item's
 couplings change (``pattern_version``), so a Newton iteration repeats only the numeric
@@ -76,6 +84,8 @@ if _NOT_FINITE is None:
 # that tell it (None: never stopped there — the default until whole ensembles have been
 # compared with it on), how little ‖∇E‖ may change over them, the energy gain ratio
 PINNED_ITERATIONS: int | None = None
+# the round-off floor of ‖∇E‖ is measured only, and applies only, below this multiple of atol
+FLOOR_WINDOW = 10.0
 PINNED_CHANGE = 0.01
 PINNED_RATIO = 0.75
 
@@ -93,6 +103,7 @@ class SolveResult:
     shifts: list[float] = field(default_factory=list)
     phase_iterations: tuple[int, int] = (0, 0)
     pinned: bool = False  # stopped on the edge of the admissible set (module docstring)
+    residual_floor: float | None = None  # the round-off floor accepted instead of atol
 
     def raise_if_failed(self) -> SolveResult:
         if not self.converged:
@@ -150,12 +161,19 @@ class Equilibrium:
         v, du = ufl.TestFunction(V), ufl.TrialFunction(V)
         residual = ufl.derivative(energy_form, u, v)
         self._E = jit.form(energy_form)
+        # the line search's energy: the change from the start of the solve (module docstring)
+        self._u_start = fem.Function(V)
+        self._E_change = jit.form(energy_form - ufl.replace(energy_form, {u: self._u_start}))
+        self._E_start = 0.0  # E at the start, whose size sets the hand-over's round-off
         self._F = jit.form(residual)
         self._J = jit.form(ufl.derivative(residual, u, du))
         self.mass = self._lumped_mass(V, v)
         self._shift_work = self.mass.duplicate()
         self._step = fem.Function(V)
         self._b = fem_petsc.create_vector(V)
+        self._floor_b = fem_petsc.create_vector(V)
+        self._floor: float | None = None  # the floor accepted by the last convergence test
+        self._first_fnorm = np.inf  # ‖∇E‖ at the start of a polish (its divergence test)
         self._x = u.x.petsc_vec.copy()
         self._A: PETSc.Mat | None = None
         self._pattern = None
@@ -209,6 +227,49 @@ class Equilibrium:
         e = self.comm.allreduce(fem.assemble_scalar(self._E), MPI.SUM)
         e += sum(item.energy() for item in self.items)
         return float(e) if np.isfinite(e) else np.inf
+
+    def energy_change(self) -> float:
+        """E(u) − E(u₀), u₀ the start of the current solve, with the round-off of the change
+        (module docstring): +inf where :meth:`energy` is."""
+        if not self.admissible():
+            return np.inf
+        e = self.comm.allreduce(fem.assemble_scalar(self._E_change), MPI.SUM)
+        e += sum(item.energy() for item in self.items)
+        return float(e) if np.isfinite(e) else np.inf
+
+    def residual_floor(self) -> float:
+        """‖∇E(u + p) − ∇E(u)‖ with ``p`` one unit in the last place of every unknown, of
+        random sign: the change that round-off in the unknowns alone makes to the residual
+        (ℓ², global). No Newton step can bring ‖∇E‖ reliably below it. ``u`` is restored."""
+        u0 = self.u.x.array.copy()
+        dofmap = self.u.function_space.dofmap
+        n = dofmap.index_map.size_local * dofmap.index_map_bs
+        b0 = self.assemble_residual(self._floor_b).copy()
+        signs = np.random.default_rng(1 + self.comm.rank).choice([-1.0, 1.0], n)
+        self.u.x.array[:n] = u0[:n] + np.spacing(np.abs(u0[:n])) * signs
+        self.u.x.scatter_forward()
+        self.refresh()
+        try:
+            b1 = self.assemble_residual(self._floor_b)
+            b1.axpy(-1.0, b0)
+            return float(b1.norm())
+        finally:
+            b0.destroy()
+            self.u.x.array[:] = u0
+            self.refresh()
+
+    def _attained(self, fnorm: float) -> bool:
+        """‖∇E‖ at ``atol``, or within FLOOR_WINDOW of it and at the round-off floor of the
+        current iterate (module docstring); the floor used is kept for the result."""
+        if fnorm <= self.atol:
+            return True
+        if fnorm > FLOOR_WINDOW * self.atol:
+            return False
+        floor = self.residual_floor()
+        if fnorm <= floor:
+            self._floor = floor
+            return True
+        return False
 
     def assemble_residual(self, b: PETSc.Vec | None = None) -> PETSc.Vec:
         """∇E at the current ``u`` (Dirichlet rows: u − g)."""
@@ -266,7 +327,7 @@ class Equilibrium:
     # -- SNES callbacks -----------------------------------------------------------------------
     def _objective(self, snes, x) -> float:
         self._set_state(x)
-        return self.energy()
+        return self.energy_change()
 
     def _function(self, snes, x, b) -> None:
         self._set_state(x)
@@ -340,14 +401,16 @@ class Equilibrium:
             return Reason.DIVERGED_LINEAR_SOLVE
         if not np.isfinite(fnorm):
             return _NOT_FINITE
-        if fnorm <= self.atol:
-            return Reason.CONVERGED_FNORM_ABS
         self._set_state(snes.getSolution())
-        energy = self.energy()
+        if self._attained(fnorm):
+            return Reason.CONVERGED_FNORM_ABS
+        energy = self.energy_change()
         history = self._energy_history
         history.append(energy)
         if len(history) > 1 and fnorm < self.polish_atol:
-            noise = 1e3 * np.finfo(float).eps * max(abs(energy), 1.0)
+            # the hand-over stays where the energy itself would go blind: below it the
+            # polish converges quadratically anyway
+            noise = 1e3 * np.finfo(float).eps * max(abs(self._E_start), 1.0)
             if history[-2] - energy <= noise:
                 return Reason.CONVERGED_ITS
         if self._pressed_onto_edge(fnorm):
@@ -355,6 +418,26 @@ class Equilibrium:
             return Reason.DIVERGED_LINE_SEARCH
         if it >= self.max_it:
             return Reason.DIVERGED_MAX_IT
+        return Reason.ITERATING
+
+    def _polish_converged(self, snes, it, norms):
+        """The polishes' test: SNES's default one as set here (atol, max_it, the divergence
+        tolerance; rtol and stol are off) with the round-off floor of :meth:`_attained`."""
+        _, _, fnorm = norms
+        Reason = PETSc.SNES.ConvergedReason
+        if it == 0:
+            self._first_fnorm = fnorm
+        if self._linear_failed:
+            return Reason.DIVERGED_LINEAR_SOLVE
+        if not np.isfinite(fnorm):
+            return _NOT_FINITE
+        self._set_state(snes.getSolution())
+        if self._attained(fnorm):
+            return Reason.CONVERGED_FNORM_ABS
+        if it >= self.max_it:
+            return Reason.DIVERGED_MAX_IT
+        if fnorm > snes.getDivergenceTolerance() * self._first_fnorm > 0:
+            return Reason.DIVERGED_DTOL
         return Reason.ITERATING
 
     def _pressed_onto_edge(self, fnorm: float) -> bool:
@@ -390,6 +473,8 @@ class Equilibrium:
             if phase == 1:
                 snes.setObjective(self._objective)
                 snes.setConvergenceTest(self._phase1_converged)
+            else:
+                snes.setConvergenceTest(self._polish_converged)
             snes.setLineSearchPreCheck(self._precheck)
             if self.monitor is not None:
                 snes.setMonitor(lambda s, it, fn: self.monitor(phase, it, fn))
@@ -408,6 +493,7 @@ class Equilibrium:
         self._snes_of.clear()
         self.linear.destroy()
         self.state_linear.destroy()
+        self._floor_b.destroy()
         if self._state is not None:
             self._state[2].destroy()
             self._state = None
@@ -440,7 +526,7 @@ class Equilibrium:
                 and fnorm < self.polish_atol
             ):
                 break  # a genuine failure: not merely round-off in the energy
-            if fnorm <= self.atol and reason > 0:
+            if reason > 0 and (fnorm <= self.atol or self._floor is not None):
                 break  # otherwise (CONVERGED_ITS, or a stalled line search): polish
         return reason, iters
 
@@ -449,17 +535,22 @@ class Equilibrium:
         t0 = time.perf_counter()
         self.shifts = []
         self.pinned = False
+        self._floor = None
         self.negative_curvature_seen = 0
         self._last_correction = 0.0  # no state carried between solves: runs can resume
         self.u.x.petsc_vec.copy(self._x)
         self._set_state(self._x)
         if not self.admissible():
             raise DomainError(f"initial state outside the model: {violations(self.items)}")
+        self.u.x.petsc_vec.copy(self._u_start.x.petsc_vec)
+        self._u_start.x.scatter_forward()
+        self._E_start = self.energy()
         self._matrix()
         reason, iters = self._phases()
         self._set_state(self._x)
         rnorm = self.assemble_residual().norm()
-        converged = reason > 0 and rnorm <= self.atol * (1 + 1e-12) and self.admissible()
+        bound = max(self.atol, self._floor or 0.0)
+        converged = reason > 0 and rnorm <= bound * (1 + 1e-12) and self.admissible()
         linalg.release_garbage(*self.comms)  # the matrices and wrappers this solve dropped
         return SolveResult(
             converged=bool(converged),
@@ -473,6 +564,7 @@ class Equilibrium:
             shifts=list(self.shifts),
             phase_iterations=(iters[0], iters[1]),
             pinned=self.pinned,
+            residual_floor=self._floor,
         )
 
     # -- stability of the current state --------------------------------------------------------
