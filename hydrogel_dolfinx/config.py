@@ -37,12 +37,13 @@ CONTACT_MODELS = ("node-pair", "barrier", "smooth-barrier")
 BARRIER_MODELS = ("barrier", "smooth-barrier")  # the point–edge barriers (contact.barrier*)
 POLISH_MODES = ("plain", "definite")  # solver.minimiser: the phase after the energy goes blind
 CORRECTION_MODES = ("fresh", "carried")  # solver.minimiser: the inertia correction's start
+ROUNDOFF_MODES = ("resolved", "plain")  # solver.minimiser: the energy and ‖∇E‖ at round-off
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
 # parameters whose default changed, at the value the runs written before they existed were
 # computed with (a run resumed without them must continue as it began)
-PREDATED = {"newton_iterations": 40}
+PREDATED = {"newton_iterations": 40, "roundoff": "plain"}
 
 # named resolutions: the nominal dry surface spacing h₀ (R = 0.6 for all). μ at 18 fixed
 # states of 16 particles (NΩ = 1/133, Π ≈ 2 and 6) against h = 0.025, mean bias and its
@@ -143,6 +144,12 @@ class PackingConfig:
         "factorised first at every iteration) or carried (the last iteration's shift, shrunk "
         "by √10, tried first: one factorisation per iteration while it suffices)",
         kind="str", choices=CORRECTION_MODES)
+    roundoff: str = parameter(
+        "resolved", "round-off of the energy and the residual: resolved (the line search on "
+        "the energy change from the solve's start, exact to ~1e-12 where the energy itself "
+        "is ~1e-9; ‖∇E‖ accepted at its measured round-off floor where atol is below it, up "
+        "to 10 × atol) or plain (the total energy, atol alone: runs before this option)",
+        kind="str", choices=ROUNDOFF_MODES)
     # core–shell particles: these particles get a concentric core of dry radius
     # core_radius × their own, made of NΩ = core_n_omega (same χ); the rest is the shell
     core_particles: tuple[int, ...] = parameter(
@@ -239,6 +246,9 @@ class PackingConfig:
         if self.correction not in CORRECTION_MODES:
             raise ParameterError("correction", "correction must be one of "
                                  f"{list(CORRECTION_MODES)}, got {self.correction!r}")
+        if self.roundoff not in ROUNDOFF_MODES:
+            raise ParameterError("roundoff", "roundoff must be one of "
+                                 f"{list(ROUNDOFF_MODES)}, got {self.roundoff!r}")
         if self.barrier_contact:
             self._validate_barrier()
             return

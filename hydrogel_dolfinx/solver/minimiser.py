@@ -128,6 +128,8 @@ class Equilibrium:
         shift_factor: c in λ = c ‖∇E‖ min(1, ‖∇E‖/g_ref) (0 disables the proximal shift).
         shift_reference: g_ref, the residual below which the shift decays quadratically.
         max_it: Newton iterations per phase.
+        roundoff: ``"resolved"`` (the energy change and the residual's round-off floor, module
+            docstring) or ``"plain"`` (the total energy, ``atol`` alone: as before they were).
         prefix: PETSc options prefix for user overrides (``-<prefix>p1_snes_...``).
         monitor: ``monitor(phase, iteration, ‖∇E‖)`` after every iteration.
     """
@@ -136,13 +138,17 @@ class Equilibrium:
                  bcs: Sequence[fem.DirichletBC] = (), items: Sequence[EnergyItem] = (),
                  atol: float = 1e-9, polish_atol: float = 1e-5, shift_factor: float = 1.0,
                  shift_reference: float = 1.0, max_it: int = 100, prefix: str = "hydrogel_",
-                 polish: str = "plain", correction: str = "fresh", monitor=None):
+                 polish: str = "plain", correction: str = "fresh", roundoff: str = "resolved",
+                 monitor=None):
         if atol <= 0:
             raise ValueError(f"atol must be > 0, got {atol}")
         if polish not in ("plain", "definite"):
             raise ValueError(f"polish must be 'plain' or 'definite', got {polish!r}")
         if correction not in ("fresh", "carried"):
             raise ValueError(f"correction must be 'fresh' or 'carried', got {correction!r}")
+        if roundoff not in ("resolved", "plain"):
+            raise ValueError(f"roundoff must be 'resolved' or 'plain', got {roundoff!r}")
+        self.roundoff = roundoff
         self.polish = polish
         self.correction = correction
         self.u = u
@@ -263,7 +269,7 @@ class Equilibrium:
         current iterate (module docstring); the floor used is kept for the result."""
         if fnorm <= self.atol:
             return True
-        if fnorm > FLOOR_WINDOW * self.atol:
+        if self.roundoff == "plain" or fnorm > FLOOR_WINDOW * self.atol:
             return False
         floor = self.residual_floor()
         if fnorm <= floor:
@@ -327,7 +333,7 @@ class Equilibrium:
     # -- SNES callbacks -----------------------------------------------------------------------
     def _objective(self, snes, x) -> float:
         self._set_state(x)
-        return self.energy_change()
+        return self.energy_change() if self.roundoff == "resolved" else self.energy()
 
     def _function(self, snes, x, b) -> None:
         self._set_state(x)
@@ -404,13 +410,14 @@ class Equilibrium:
         self._set_state(snes.getSolution())
         if self._attained(fnorm):
             return Reason.CONVERGED_FNORM_ABS
-        energy = self.energy_change()
+        energy = self.energy_change() if self.roundoff == "resolved" else self.energy()
         history = self._energy_history
         history.append(energy)
         if len(history) > 1 and fnorm < self.polish_atol:
             # the hand-over stays where the energy itself would go blind: below it the
             # polish converges quadratically anyway
-            noise = 1e3 * np.finfo(float).eps * max(abs(self._E_start), 1.0)
+            total = self._E_start if self.roundoff == "resolved" else energy
+            noise = 1e3 * np.finfo(float).eps * max(abs(total), 1.0)
             if history[-2] - energy <= noise:
                 return Reason.CONVERGED_ITS
         if self._pressed_onto_edge(fnorm):
