@@ -82,12 +82,14 @@ def _per_run_lines(data: dict) -> list[str]:
                      f"{c['skin_fraction'][-1]:.4f}",
                      f"{100 * dev.mean():+.2f} %" if dev.size else "–",
                      f"{share.max():.4f}" if share.size else "–",
-                     f"{harness.num(r['run_wall_s']):.0f}"])
+                     r.get("roundoff", "plain"), f"{harness.num(r['run_wall_s']):.0f}"])
     return ["", "Per run: the last state's Π and skin fraction (cell area outside the gel), "
                 "Π/Π_monolith − 1 averaged over the states with Π ≥ 0.5 NkT, the contact "
-                "layer's own pressure over the network's (largest), and the run's wall time:",
+                "layer's own pressure over the network's (largest), the solver's `--roundoff` "
+                "(runs before the option: plain) and the run's wall time:",
             "", *harness.table(["run", "status", "Π at the end", "skin fraction",
-                                "Π/Π_mono − 1", "contact Π / Π, largest", "wall (s)"], rows)]
+                                "Π/Π_mono − 1", "contact Π / Π, largest", "round-off",
+                                "wall (s)"], rows)]
 
 
 def _side_by_side(data: dict, runs: dict, pairs: dict, small: dict, edges) -> list[str]:

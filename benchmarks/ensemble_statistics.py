@@ -175,6 +175,8 @@ def measure(args, name: str, folder: Path, extra: Sequence[str] = (),
                     "rejected_steps": r["info"].get("rejected_steps"),
                     "rejected_iterations": r["info"].get("rejected_iterations"),
                     "run_wall_s": r["info"].get("wall_s"),  # the whole run, rejected steps too
+                    # the solver's --roundoff (runs before the option: plain)
+                    "roundoff": r["config"].get("roundoff", "plain"),
                     "collected": time.strftime("%Y-%m-%d"),
                     "columns": {k: r["columns"].get(k, np.full(shape, np.nan)) for k in columns}}
         not_run += [m for m in earlier["not_run"] if m not in runs and m not in not_run]

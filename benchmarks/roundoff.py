@@ -16,7 +16,7 @@ state) in the resolved mode, whose plain runs are those of ``ensemble_statistics
 rejected steps and their Newton iterations, iterations per state (all, and at Π ≥ 3), wall
 time; and for runs that both reach a Π, μ (strain step, tangent states) per Π bin.
 
-    python benchmarks/roundoff.py [--cases barrier,np,hp] [--workers 2]
+    python benchmarks/roundoff.py [--cases barrier,np,hp] [--only NAMES] [--workers 2]
     python benchmarks/roundoff.py --report-only
 """
 
@@ -59,8 +59,8 @@ def _record(path: Path) -> dict:
     from hydrogel_dolfinx.analysis.statistics import load_run
 
     r = load_run(path)
-    return {"status": r["status"], "rejected_steps": r["info"].get("rejected_steps"),
-            "rejected_iterations": r["info"].get("rejected_iterations"),
+    return {"status": r["status"], "rejected_steps": r["info"].get("rejected_steps", 0),
+            "rejected_iterations": r["info"].get("rejected_iterations", 0),
             "run_wall_s": r["info"].get("wall_s"), "machine": harness.machine(),
             "columns": {k: r["columns"][k].tolist() for k in COLUMNS if k in r["columns"]}}
 
@@ -69,16 +69,49 @@ def _stored(name: str) -> dict:
     """The plain run of a 36-particle case, as its ensemble's data file holds it."""
     group, n, n_omega, seed, _, _, source = CASES[name]
     run = harness.read_data(source)["runs"][f"n{n}_nomega{n_omega.replace('/', '_')}_seed{seed}"]
+    if run.get("roundoff", "plain") != "plain":
+        raise harness.HarnessError(f"{source}: {name} is no longer a plain run")
     return {"status": run["status"], "rejected_steps": run["rejected_steps"],
             "rejected_iterations": run["rejected_iterations"], "run_wall_s": run["run_wall_s"],
             "source": f"benchmarks/data/{source}.json",
             "columns": {k: run["columns"][k] for k in COLUMNS}}
 
 
+def _evaluation_cost(path: Path, repeats: int = 20) -> dict:
+    """Milliseconds per evaluation at a run's last state: the total energy (UFL part), the
+    energy change (both modes' line-search energies), the residual, and one round-off floor
+    (the resolved mode's extra work, against a Newton iteration of 200–500 ms)."""
+    import time
+
+    from dolfinx import fem
+    from mpi4py import MPI
+
+    from hydrogel_dolfinx.model import PackingModel
+
+    model = PackingModel.from_run(path, comm=MPI.COMM_SELF)
+    eq = model.solver
+    eq._u_start.x.array[:] = model.u.x.array
+
+    def timed(f, n=repeats):
+        t = time.perf_counter()
+        for _ in range(n):
+            f()
+        return 1e3 * (time.perf_counter() - t) / n
+
+    out = {"energy_total_form": timed(lambda: fem.assemble_scalar(eq._E)),
+           "energy_change_form": timed(lambda: fem.assemble_scalar(eq._E_change)),
+           "energy_with_items": timed(eq.energy), "residual": timed(eq.assemble_residual),
+           "residual_floor": timed(eq.residual_floor, 5), "dofs": model.statistics()["dofs"],
+           "state_of": path.name, "machine": harness.machine()}
+    model.close()
+    return out
+
+
 def run(args) -> None:
     from hydrogel_dolfinx.protocols.ensemble import launch
 
-    jobs = _jobs(args.cases.split(","))
+    jobs = [j for j in _jobs(args.cases.split(",")) if not args.only
+            or j[0] in args.only.split(",")]
 
     def one(job):
         name, mode = job
@@ -92,8 +125,13 @@ def run(args) -> None:
     data = harness.read_data(NAME, required=False) or {"runs": {}}
     for (name, mode), path in zip(jobs, paths, strict=True):
         data["runs"].setdefault(name, {})[mode] = _record(path)
-        if CASES[name][6] is not None:
+        # the ensemble's plain run, taken once: a member of that ensemble run again later
+        # (resolved) must not stand in for it
+        if CASES[name][6] is not None and "plain" not in data["runs"][name]:
             data["runs"][name]["plain"] = _stored(name)
+    cost = OUT / "runs" / "np_n6_nomega1_20_seed5_resolved"
+    if (cost / "checkpoint.npz").exists():
+        data["evaluation_ms"] = _evaluation_cost(cost)
     harness.write_data(NAME, data)
 
 
@@ -151,6 +189,14 @@ def report(args) -> list[Path]:
     lines += harness.table(["run", "mode", "status", "highest Π", "states",
                             "rejected steps (iterations)", "its / state", "its / state, Π ≥ 3",
                             "its in all", "wall (s)"], table) + [""]
+    cost = data.get("evaluation_ms")
+    if cost:
+        lines += [f"Cost of one evaluation at the last state of `{cost['state_of']}` "
+                  f"({cost['dofs']} dofs, ms): total energy form {cost['energy_total_form']:.2f}, "
+                  f"energy-change form {cost['energy_change_form']:.2f}, energy with the "
+                  f"items {cost['energy_with_items']:.1f}, residual {cost['residual']:.1f}, "
+                  f"one round-off floor {cost['residual_floor']:.1f} "
+                  f"({harness.machine_line(cost['machine'])}).", ""]
     if mu:
         lines += ["μ (strain step, tangent states) per Π bin, mean (states), resolved against "
                   "plain:", ""]
@@ -164,6 +210,7 @@ def options(p) -> None:
     p.add_argument("--cases", default="barrier,np,hp",
                    help="groups of cases: hp (N = 16 to Π = 30, both modes), np and barrier "
                    "(N = 36, resolved; plain from the ensembles' data)")
+    p.add_argument("--only", default="", help="case names to take, comma-separated")
     p.add_argument("--workers", type=int, default=2)
 
 

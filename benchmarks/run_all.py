@@ -47,7 +47,7 @@ class Benchmark:
 # in the order they run: savings quotes resolution's data, resolution_ensemble reuses the
 # runs of resolution and fixed_packing, facet_statistics the ensemble's snapshots,
 # branch_end its failed runs, ensemble_barrier sets its runs beside the node-pair ensemble's
-# and contact_models',
+# and contact_models', roundoff compares runs with both ensembles' and high_pressure's,
 # fixed_barrier the snapshots of contact_models (mu_certificate its data, newton_budget its
 # node-pair runs as the reference), paper_solver the runs of paper_definitions
 BENCHMARKS = (
@@ -82,6 +82,7 @@ BENCHMARKS = (
               ("ensemble_barrier_N36.md",), ("mu_contact_N36.png",)),
     Benchmark("newton_budget", "The Newton budget on a node-pair ensemble",
               ("newton_budget.md",)),
+    Benchmark("roundoff", "Round-off in the solver: plain against resolved", ("roundoff.md",)),
     Benchmark("rerun", "Campaign runs redone on another CPU and ipctk build", ("rerun.md",)),
     Benchmark("mu_certificate", "Which states need μ's strain step", ("mu_certificate.md",),
               data="contact_models"),

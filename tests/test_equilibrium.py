@@ -88,20 +88,23 @@ def test_free_disk_swells_to_J0_from_dry_mesh(n_omega):
 
 
 @pytest.mark.parametrize("polish", ["plain", "definite"])
-def test_either_polish_finishes_at_the_same_free_swelling(polish):
+@pytest.mark.parametrize("roundoff", ["resolved", "plain"])
+def test_either_polish_finishes_at_the_same_free_swelling(polish, roundoff):
     # a polish tolerance this loose hands the solve to the polish once the energy steps are
     # within round-off, so the polish itself must reach atol, at the state phase 1 would
     comm = MPI.COMM_WORLD
     n_omega = 1 / 20
     u, _ = _swelling_disk(comm, n_omega)
     eq = Equilibrium(u, _energy(u, n_omega), items=[JacobianDomain(u)], polish=polish,
-                     polish_atol=1e-2)
+                     polish_atol=1e-2, roundoff=roundoff)
     result = eq.solve()
     assert result.converged and result.phase_iterations[1] >= 1
     j0 = free_swelling_ratio(n_omega)
     assert abs(StateProbe(u, n_omega, 0.0, j0).measurement().mean_J - j0) < 1e-6 * j0
     with pytest.raises(ValueError, match="polish"):
         Equilibrium(u, _energy(u, n_omega), polish="hard")
+    with pytest.raises(ValueError, match="roundoff"):
+        Equilibrium(u, _energy(u, n_omega), roundoff="exact")
 
 
 def test_a_carried_correction_reaches_the_same_swelling_with_fewer_searches():

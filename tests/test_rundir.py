@@ -90,17 +90,19 @@ def test_a_run_written_before_newer_parameters_resumes(run):
     info = json.loads((run / "run.json").read_text())
     del info["schema"]
     for key in ("newton_iterations", "resolution", "core_particles", "core_radius",
-                "core_n_omega"):
+                "core_n_omega", "roundoff"):
         del info["parameters"]["config"][key]
     for key in ("rearrangement_steps", "rearrangement_iterations"):
         del info["parameters"]["control"][key]
     (run / "run.json").write_text(json.dumps(info))
     # before the Newton budget was a parameter, runs had 40 iterations per phase: resumed with
     # today's default they would continue differently, so that is refused, naming it
-    with pytest.raises(ValueError, match=r"--newton-iterations \(saved 40, given 100\)"):
+    # (the same for the solver's handling of round-off: runs before it were plain)
+    with pytest.raises(ValueError, match=r"--newton-iterations \(saved 40, given 100\); "
+                       r"--roundoff \(saved 'plain', given 'resolved'\)"):
         _run(run, resume=True)
     as_before = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1,
-                              newton_iterations=40)
+                              newton_iterations=40, roundoff="plain")
     rows = compress(as_before, SHORT, run, comm=MPI.COMM_SELF, progress=False, resume=True)
     assert rows[-1]["phi"] >= 1.1
 
