@@ -225,23 +225,27 @@ class Equilibrium:
         """Every item's condition holds at the current ``u`` (same answer on every rank)."""
         return items_admissible(self.items)
 
-    def energy(self) -> float:
-        """Total energy at the current ``u``; +inf outside the model (an item's state not
-        admissible) or where the energy is not finite."""
+    def _with_items(self, form: fem.Form) -> float:
+        """The scalar ``form`` plus every item's energy at the current ``u``; +inf outside
+        the model (an item's state not admissible) or where it is not finite."""
         if not self.admissible():
             return np.inf
-        e = self.comm.allreduce(fem.assemble_scalar(self._E), MPI.SUM)
+        e = self.comm.allreduce(fem.assemble_scalar(form), MPI.SUM)
         e += sum(item.energy() for item in self.items)
         return float(e) if np.isfinite(e) else np.inf
+
+    def energy(self) -> float:
+        """Total energy at the current ``u``; +inf outside the model or where not finite."""
+        return self._with_items(self._E)
 
     def energy_change(self) -> float:
         """E(u) − E(u₀), u₀ the start of the current solve, with the round-off of the change
         (module docstring): +inf where :meth:`energy` is."""
-        if not self.admissible():
-            return np.inf
-        e = self.comm.allreduce(fem.assemble_scalar(self._E_change), MPI.SUM)
-        e += sum(item.energy() for item in self.items)
-        return float(e) if np.isfinite(e) else np.inf
+        return self._with_items(self._E_change)
+
+    def _search_energy(self) -> float:
+        """The energy phase's objective: the change (resolved) or the total (plain)."""
+        return self.energy_change() if self.roundoff == "resolved" else self.energy()
 
     def residual_floor(self) -> float:
         """‖∇E(u + p) − ∇E(u)‖ with ``p`` one unit in the last place of every unknown, of
@@ -333,7 +337,7 @@ class Equilibrium:
     # -- SNES callbacks -----------------------------------------------------------------------
     def _objective(self, snes, x) -> float:
         self._set_state(x)
-        return self.energy_change() if self.roundoff == "resolved" else self.energy()
+        return self._search_energy()
 
     def _function(self, snes, x, b) -> None:
         self._set_state(x)
@@ -410,7 +414,7 @@ class Equilibrium:
         self._set_state(snes.getSolution())
         if self._attained(fnorm):
             return Reason.CONVERGED_FNORM_ABS
-        energy = self.energy_change() if self.roundoff == "resolved" else self.energy()
+        energy = self._search_energy()
         history = self._energy_history
         history.append(energy)
         if len(history) > 1 and fnorm < self.polish_atol:
