@@ -24,6 +24,7 @@ README's Π(φ) figure).
 from __future__ import annotations
 
 import argparse
+import re
 import subprocess
 import sys
 from dataclasses import dataclass
@@ -122,6 +123,14 @@ def run_one(b: Benchmark, report_only: bool, force: bool) -> str | None:
     return None if rc == 0 else f"{b.name}: `{' '.join(cmd[1:])}` exited {rc}"
 
 
+_LINK = re.compile(r"(\]\()([^)\s:#/][^)\s:]*)(\))")
+
+
+def relink(text: str, prefix: str) -> str:
+    """A report's relative links (written beside it) made relative to RESULTS.md."""
+    return _LINK.sub(lambda m: m.group(1) + prefix + m.group(2) + m.group(3), text)
+
+
 def results_lines(benchmarks) -> list[str]:
     """RESULTS.md: every benchmark with data, its reports and figures; then the archives."""
     lines = ["# Benchmarks", "", HEADER, ""]
@@ -129,10 +138,12 @@ def results_lines(benchmarks) -> list[str]:
         if not b.has_data():
             continue
         lines += [f"## {b.title}", ""]
-        for report in b.reports:
-            lines += [(harness.OUTPUT / b.name / report).read_text().rstrip(), ""]
+        texts = [relink((harness.OUTPUT / b.name / r).read_text().rstrip(), f"output/{b.name}/")
+                 for r in b.reports]
+        lines += [line for text in texts for line in (text, "")]
         lines += [f"![{b.title}: {f}](output/{b.name}/{f})\n" for f in b.figures
-                  if (harness.OUTPUT / b.name / f).exists()]
+                  if (harness.OUTPUT / b.name / f).exists()
+                  and not any(f"(output/{b.name}/{f})" in text for text in texts)]
     lines += ["## Archived reports", "",
               "Measured by earlier versions whose raw results were not kept, so they cannot "
               "be regenerated; each says on its first line which command measures it anew.", ""]
