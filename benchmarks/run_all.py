@@ -84,6 +84,8 @@ BENCHMARKS = (
     Benchmark("newton_budget", "The Newton budget on a node-pair ensemble",
               ("newton_budget.md",)),
     Benchmark("roundoff", "Round-off in the solver: plain against resolved", ("roundoff.md",)),
+    Benchmark("newton_trace", "Where a compression step's Newton iterations go",
+              ("newton_trace.md",), ("newton_trace.png",)),
     Benchmark("rerun", "Campaign runs redone on another CPU and ipctk build", ("rerun.md",)),
     Benchmark("mu_certificate", "Which states need μ's strain step", ("mu_certificate.md",),
               data="contact_models"),

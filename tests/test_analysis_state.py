@@ -148,6 +148,7 @@ def test_figures_are_written(analysed, tmp_path):
              "omega": a.slip, "eps_L": a.stretch}
     paths = [
         maps.pressure_map(a, tmp_path / "p.png"),
+        maps.pressure_maps([a, a], tmp_path / "pp.png", labels=["left", "right"]),
         maps.shear_map(a, tmp_path / "s.png", closeup="auto"),
         maps.slip_map(a, tmp_path / "f.png"),
         maps.facet_angle_figure([group, group | {"n_omega": 1 / 133}], tmp_path / "a.png"),

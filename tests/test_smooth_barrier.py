@@ -12,6 +12,7 @@ from hydrogel_dolfinx.contact.smooth_barrier import (
     RAMP,
     SmoothPeriodicBarrier,
     line_partition_terms,
+    project_psd,
     ramp,
 )
 
@@ -107,6 +108,28 @@ def test_a_real_fold_has_self_contact_energy_and_exact_derivatives():
     assert np.all(rE > 1.9) and np.all(rg > 1.9), (rE, rg)
     H = pb.hessian()
     assert abs(H - H.T).max() < 1e-9 * abs(H).max()
+
+
+def test_the_projected_hessian_is_the_nearest_semi_definite_one_pair_by_pair():
+    rng = np.random.default_rng(5)
+    a = rng.standard_normal((40, 6, 6))
+    blocks = a + a.transpose(0, 2, 1)
+    p = project_psd(blocks)
+    assert np.allclose(p, p.transpose(0, 2, 1), atol=1e-12)
+    assert np.linalg.eigvalsh(p).min() > -1e-12
+    # the part removed is the negative spectrum: P − B is semi-definite, and P = B for B ≥ 0
+    assert np.linalg.eigvalsh(p - blocks).min() > -1e-12
+    assert np.allclose(project_psd(p), p, atol=1e-12)
+    # on a fold the projection removes negative curvature and keeps the pairs' couplings
+    x, rings, owner, box = c_ring(0.5 * DHAT)
+    pb = SmoothPeriodicBarrier(x, rings, owner, BarrierLaw(DHAT, KAPPA), skin=0.02)
+    pb.update(x, box)
+    exact, projected = pb.hessian().toarray(), pb.hessian(project=True).toarray()
+    scale = abs(exact).max()
+    assert np.linalg.eigvalsh(exact).min() < -1e-6 * scale
+    assert np.linalg.eigvalsh(projected).min() > -1e-12 * scale  # a sum of PSD blocks
+    assert set(zip(*np.nonzero(projected), strict=True)) <= set(zip(*np.nonzero(exact),
+                                                                     strict=True))
 
 
 def test_taylor_across_the_periodic_boundary_and_couplings():

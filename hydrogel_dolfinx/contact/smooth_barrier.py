@@ -60,7 +60,7 @@ from numpy.typing import NDArray
 
 from hydrogel_dolfinx.contact.barrier import PeriodicBarrier, barrier
 
-__all__ = ["RAMP", "SmoothPeriodicBarrier", "line_partition_terms", "ramp"]
+__all__ = ["RAMP", "SmoothPeriodicBarrier", "line_partition_terms", "project_psd", "ramp"]
 
 RAMP = 0.5  # ramp half-width over dhat (before the quarter-edge bound)
 
@@ -156,6 +156,13 @@ def line_partition_terms(v, a, b, sign, delta_a, delta_b, dhat, order: int = 2):
     return tuple(out)
 
 
+def project_psd(blocks: NDArray[np.float64]) -> NDArray[np.float64]:
+    """Each symmetric block of ``blocks`` (P, m, m) with its negative eigenvalues set to 0:
+    the nearest positive semi-definite matrix in the Frobenius norm."""
+    w, v = np.linalg.eigh(blocks)
+    return np.einsum("pij,pj,pkj->pik", v, np.maximum(w, 0.0), v)
+
+
 def _orientation(rest: NDArray[np.float64], edges: NDArray[np.int64],
                  ring_of: NDArray[np.int64]) -> NDArray[np.float64]:
     """+1 per edge of a counter-clockwise ring (shoelace area > 0), -1 for a clockwise one."""
@@ -217,9 +224,14 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         nc = self._map.size
         return np.bincount(self._collision_dofs().ravel(), g.ravel(), 2 * nc).reshape(-1, 2)
 
-    def hessian(self) -> sp.csr_matrix:
+    def hessian(self, project: bool = False) -> sp.csr_matrix:
+        """The exact Hessian; ``project``: each pair's 6×6 block projected to positive
+        semi-definite (:func:`project_psd`, IPC's convex surrogate; measured in
+        ``benchmarks/newton_trace.py``, where it stalls Newton on frictionless slides)."""
         self._check()
         h = self._scale()[:, None, None] * self._pair_terms(2)[4]
+        if project:
+            h = project_psd(h)
         dofs = self._collision_dofs()
         orig = 2 * self._map[dofs // 2] + dofs % 2
         rows = np.repeat(orig, 6, axis=1).ravel()

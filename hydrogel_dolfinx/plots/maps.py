@@ -34,7 +34,8 @@ from hydrogel_dolfinx.plots.curves import _save, fraction_label
 if TYPE_CHECKING:  # the figures need no DOLFINx, only the analysis' arrays
     from hydrogel_dolfinx.analysis.state import StateAnalysis
 
-__all__ = ["facet_angle_figure", "pressure_map", "shear_map", "slip_map", "vertical_facet"]
+__all__ = ["facet_angle_figure", "pressure_map", "pressure_maps", "shear_map", "slip_map",
+           "vertical_facet"]
 
 _MARGIN = 0.06  # view margin around the cell, fraction of the cell size
 _SHIFTS = np.array([(i, j) for i in (-1, 0, 1) for j in (-1, 0, 1)], dtype=float)
@@ -138,17 +139,31 @@ def _subsample(p: np.ndarray, spacing: float) -> np.ndarray:
 # -- figures -------------------------------------------------------------------------------------
 def pressure_map(a: StateAnalysis, path: str | Path) -> Path:
     """Element pressure Π/NkT on the current configuration, particles labelled by index."""
-    view = _cell_view(a)
-    images = _particle_images(a, view)
-    lo, hi = np.percentile(a.cell_pressure, [1, 99])  # element-to-element noise sets the tails
-    fig = Figure(figsize=(5.6, 4.9), layout="constrained")
-    ax = fig.subplots()
-    coll = _cells(ax, a, a.cell_pressure, images, "viridis", Normalize(lo, hi))
-    _outlines(ax, a, images, linewidths=0.3)
-    _labels(ax, a, view)
-    _frame(ax, a, view)
-    fig.colorbar(coll, ax=ax, shrink=0.85, label="pressure Π / NkT (per element)")
-    ax.set_title(_title(a), fontsize="small")
+    return pressure_maps([a], path)
+
+
+def pressure_maps(analyses: Sequence[StateAnalysis], path: str | Path,
+                  labels: Sequence[str] | None = None) -> Path:
+    """Element pressure Π/NkT of several states side by side on one colour scale (e.g. one
+    packing under two contact models); each title gives the empty share of the cell."""
+    cells = np.concatenate([a.cell_pressure for a in analyses])
+    norm = Normalize(*np.percentile(cells, [1, 99]))  # element-to-element noise sets the tails
+    fig = Figure(figsize=(0.4 + 5.0 * len(analyses), 4.9), layout="constrained")
+    axes = fig.subplots(1, len(analyses), squeeze=False)[0]
+    for i, (ax, a) in enumerate(zip(axes, analyses, strict=True)):
+        view = _cell_view(a)
+        images = _particle_images(a, view)
+        coll = _cells(ax, a, a.cell_pressure, images, "viridis", norm)
+        _outlines(ax, a, images, linewidths=0.3)
+        _labels(ax, a, view)
+        _frame(ax, a, view)
+        title = _title(a)
+        if labels is not None:
+            skin = a.measurement.get("skin_fraction")
+            empty = "" if skin is None else f", empty {100 * skin:.1f} % of the cell"
+            title = f"{labels[i]}{empty}\n{title}"
+        ax.set_title(title, fontsize="small")
+    fig.colorbar(coll, ax=axes.tolist(), shrink=0.85, label="pressure Π / NkT (per element)")
     return _save(fig, path)
 
 
