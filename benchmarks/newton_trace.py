@@ -41,15 +41,28 @@ NODE_MODE = 0.1  # a mode with this share on one node is a contact's, not a part
 
 def mode_location(model, v) -> dict:
     """Where a mode lives (serial): its share on the largest node and particle (mass-weighted
-    squared amplitude) and its participation ratio over the nodes (1/nodes: one node; ~1:
-    spread evenly)."""
+    squared amplitude), its participation ratio over the nodes (1/nodes: one node; ~1: spread
+    evenly), and how much of it on that particle is a rigid motion of it (two translations
+    and the rotation about its centroid, mass-weighted least squares), the rotation alone."""
     m = model.solver.mass.array_r.reshape(-1, 2)[:, 0]
-    a = m * np.sum(v.array_r.reshape(-1, 2) ** 2, axis=1)
-    n = model.particle_of_dof[: a.size]
-    per_particle = np.bincount(n, a, model.packing.n_particles) / a.sum()
-    return {"node_share": float(a.max() / a.sum()),
-            "particle_share": float(per_particle.max()),
-            "participation": float(a.sum() ** 2 / (a.size * np.sum(a**2)))}
+    vv = v.array_r.reshape(-1, 2)
+    a = m * np.sum(vv**2, axis=1)
+    owner = model.particle_of_dof[: a.size]
+    per_particle = np.bincount(owner, a, model.packing.n_particles)
+    sel = owner == np.argmax(per_particle)
+    x = model.X[: a.size][sel] + model.u.x.array.reshape(-1, 2)[: a.size][sel]
+    r = x - np.average(x, axis=0, weights=m[sel])
+    w = np.sqrt(m[sel])[:, None]
+    one, zero = np.ones(len(r)), np.zeros(len(r))
+    rigid = np.stack([(np.c_[one, zero] * w).ravel(), (np.c_[zero, one] * w).ravel(),
+                      (np.c_[-r[:, 1], r[:, 0]] * w).ravel()], axis=1)
+    y = (vv[sel] * w).ravel()
+    coef = np.linalg.lstsq(rigid, y, rcond=None)[0]
+    return {"node_share": float(a.max() / a.sum()), "particle": int(np.argmax(per_particle)),
+            "particle_share": float(per_particle.max() / a.sum()),
+            "participation": float(a.sum() ** 2 / (a.size * np.sum(a**2))),
+            "rigid_share": float(np.sum((rigid @ coef) ** 2) / (y @ y)),
+            "rotation_share": float(np.sum((rigid[:, 2] * coef[2]) ** 2) / (y @ y))}
 
 
 def replay(run, snapshot: str, delta: float, project: bool) -> dict:
@@ -175,12 +188,15 @@ def report(args) -> list:
               f"kinds: at a contact, where one node carries {NODE_MODE:g} of the mode or more "
               "(mass-weighted squared amplitude; the rest on the node's neighbours, shared by "
               "the two particles of the contact), and of a particle, spread over the nodes of "
-              "one particle (a rotation or slide in its cage). Particle share: the mode's "
-              "largest share on one particle. Shift after: the shift of the step taken from "
-              "that iterate.", ""]
+              "one particle. Particle share: the mode's largest share on one particle; "
+              "rotation (rigid motion): the share of the mode on that particle that is its "
+              "rigid rotation (its rigid motion, translations included). Shift after: the "
+              "shift of the step taken from that iterate; particles: how many different "
+              "particles carry the particle modes.", ""]
     lines += harness.table(
         ["step", "iterates", "contact modes", "their λ", "particle share", "shift after",
-         "particle modes", "their λ", "particle share", "shift after"],
+         "particle modes", "their λ", "particle share", "shift after",
+         "its rotation (rigid motion): median", "particles"],
         (_mode_row(k, r) for k, r in cases.items() if r["modes"]))
     figure = _figure(cases, OUT / f"{NAME}.png")
     return [harness.write_report(OUT / f"{NAME}.md", lines, args.force), figure]
@@ -200,16 +216,23 @@ def _kinds(r: dict) -> dict:
 def _mode_row(key: str, r: dict) -> list:
     kinds, t = _kinds(r), r["trace"]["shift"]
 
-    def cells(modes):
+    def cells(modes, rotation: bool):
         if not modes:
-            return ["0", "—", "—", "—"]
+            return ["0", "—", "—", "—"] + (["—", "—"] if rotation else [])
         lam = np.array([x["eigenvalue"] for x in modes])
         after = [t[x["iteration"] + 1] for x in modes if x["iteration"] + 1 < len(t)]
         share = np.median([x["particle_share"] for x in modes])
-        return [str(len(modes)), f"{lam.max():.2g} … {lam.min():.2g}", f"{share:.2f}",
-                f"{np.median(after):.2g}" if after else "—"]
+        out = [str(len(modes)), f"{lam.max():.2g} … {lam.min():.2g}", f"{share:.2f}",
+               f"{np.median(after):.2g}" if after else "—"]
+        if rotation:
+            rot = np.array([x["rotation_share"] for x in modes])
+            rig = np.array([x["rigid_share"] for x in modes])
+            out.append(f"{np.median(rot):.2f} ({np.median(rig):.2f})")
+            out.append(str(len({x["particle"] for x in modes})))
+        return out
 
-    return [key, len(r["modes"]), *cells(kinds["contact"]), *cells(kinds["particle"])]
+    return [key, len(r["modes"]), *cells(kinds["contact"], False),
+            *cells(kinds["particle"], True)]
 
 
 def _figure(cases: dict, path):
