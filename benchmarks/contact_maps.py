@@ -77,6 +77,10 @@ def main(argv=None) -> int:
     p.add_argument("--phi", type=float, default=2.1, help="snapshot φ (default 2.1)")
     p.add_argument("--out", type=Path, default=Path("docs/contact_maps_N36.png"))
     a = p.parse_args(argv)
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.size > 1:
+        raise SystemExit("contact_maps.py runs on one process (the states are small)")
     check_same_packing(a.runs)
     states = [snapshot(run, a.phi) for run in a.runs]  # all found before any analysis
     rows, analyses = [], []

@@ -135,6 +135,10 @@ def replay(run, snapshot: str, delta: float, project: bool) -> dict:
 
 
 def run(args) -> None:
+    from mpi4py import MPI
+
+    if MPI.COMM_WORLD.size > 1:
+        raise harness.HarnessError("newton_trace.py runs on one process (mode_location)")
     data = harness.read_data(NAME, required=False) or {"benchmark": NAME, "cases": {}}
     for case, source, snapshot, delta in CASES:
         path = harness.OUTPUT / source
