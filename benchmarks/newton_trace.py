@@ -263,9 +263,5 @@ def _figure(cases: dict, path):
     return harness.save_figure(fig, path)
 
 
-def options(p) -> None:
-    pass
-
-
 if __name__ == "__main__":
     raise SystemExit(harness.main(__doc__, run, report))
