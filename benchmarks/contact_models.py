@@ -16,7 +16,7 @@ step and wall time per run. A line through the barrier's bins in d̂ gives a val
 (weighted least squares over the d̂ that reached the bin): an assumed trend, not a limit.
 
     python benchmarks/contact_models.py [--seeds 1-6] [--workers 2] [--only NAME,...]
-                                        [--collect-only]
+                                        [--n-omega 1/133,...] [--collect-only]
     python benchmarks/contact_models.py --report-only
 
 Every run is a ``hydrogel-dolfinx compress`` process in ``output/contact_models/runs``
@@ -105,7 +105,11 @@ def run(args) -> None:
 
     seeds = parse_seeds(args.seeds)
     names = args.only.split(",") if args.only else list(VARIANTS)
-    jobs = [(v, w, s) for s in seeds for w in N_OMEGAS for v in names]
+    n_omegas = args.n_omega.split(",") if args.n_omega else list(N_OMEGAS)
+    unknown = sorted(set(n_omegas) - set(N_OMEGAS)) + sorted(set(names) - set(VARIANTS))
+    if unknown:
+        raise harness.HarnessError(f"--n-omega/--only: not in the campaign: {unknown}")
+    jobs = [(v, w, s) for s in seeds for w in n_omegas for v in names]
 
     def one(job):
         variant, n_omega, seed = job
@@ -451,6 +455,7 @@ def options(p) -> None:
     p.add_argument("--seeds", default="1-6")
     p.add_argument("--workers", type=int, default=2)
     p.add_argument("--only", default="", help="comma list of variants (default: all)")
+    p.add_argument("--n-omega", default="", help=f"comma list of {N_OMEGAS} (default: all)")
     p.add_argument("--collect-only", action="store_true",
                    help="launch nothing: collect the runs that have ended")
 

@@ -11,6 +11,7 @@ from hydrogel_dolfinx.contact.barrier import BarrierLaw, barrier, point_edge_dis
 from hydrogel_dolfinx.contact.smooth_barrier import (
     RAMP,
     SmoothPeriodicBarrier,
+    first_root,
     line_partition_terms,
     project_psd,
     ramp,
@@ -198,3 +199,63 @@ def test_an_edge_shorter_than_its_ramps_is_inadmissible():
     y[1] = y[0] + 0.2 * (pb.delta[0] + pb.delta[1]) * (y[1] - y[0]) / np.linalg.norm(y[1] - y[0])
     pb.update(y, b)
     assert "shorter than its two contact ramps" in pb.inadmissible()
+
+
+def test_first_root_is_the_smallest_positive_root_below_the_bound():
+    rng = np.random.default_rng(3)
+    c0 = rng.uniform(0.1, 1.0, 200)
+    c1, c2 = rng.normal(size=(2, 200))
+    c2[:20] = 0.0  # linear rows
+    t = first_root(c0, c1, c2, 2.0)
+    for k in range(200):
+        roots = np.roots([c2[k], c1[k], c0[k]] if c2[k] else [c1[k], c0[k]])
+        real = roots[np.isreal(roots)].real
+        inside = real[(real > 0) & (real < 2.0)]
+        assert t[k] == pytest.approx(inside.min() if inside.size else 2.0, rel=1e-10)
+
+
+def _corner_step(monkeypatch, wedge, activation, height, drop):
+    """The circle of :func:`corner_and_circle` beside the square's top-right corner, its
+    leftmost vertex ``height`` above the top side's line and half a ramp to the right, moved
+    straight down by ``drop``: the barrier at the start, the positions, the step, and the line
+    distances to the top side of the circle's vertices in that side's ramp window."""
+    from hydrogel_dolfinx.contact import smooth_barrier
+
+    monkeypatch.setattr(smooth_barrier, "WEDGE_STEP", wedge)
+    monkeypatch.setattr(smooth_barrier, "ACTIVATION", activation)
+    rest, rings, owner = corner_and_circle(0.0, 1.0)
+    pb = SmoothPeriodicBarrier(rest, rings, owner, BarrierLaw(DHAT, KAPPA), skin=0.02)
+    delta = pb.delta[2]  # at the corner (2, 2), where the top side (2, 2) -> (0, 2) starts
+    x, _, _ = corner_and_circle(-height, 0.5 * delta)
+    pb.update(x, [20.0, 20.0])
+    assert pb.inadmissible() is None
+    dx = np.zeros_like(x)
+    dx[4:, 1] = -drop
+    window = np.abs(2.0 - x[4:, 0] - 1.0) < 1.0 + delta  # -delta < s < L + delta, L = 2
+
+    def distances(y):
+        return y[4:][window, 1] - 2.0
+
+    assert np.count_nonzero(window) >= 3
+    return pb, x, dx, distances
+
+
+@pytest.mark.parametrize("wedge", [False, True])
+def test_the_wedge_step_stops_a_vertex_at_the_line_of_a_convex_corner(monkeypatch, wedge):
+    pb, x, dx, distances = _corner_step(monkeypatch, wedge, None, 0.3, 0.33)
+    alpha = pb.max_step(dx)
+    pb.update(x + dx, [20.0, 20.0])
+    assert not pb.intersecting() and "wedge" in pb.inadmissible()  # the whole step ends there
+    if not wedge:
+        assert alpha == 1.0  # the collision-free step sees no polygon in the way
+        return
+    assert distances(x + alpha * dx).min() == pytest.approx(0.0, abs=1e-12)
+    pb.update(x + 0.99 * alpha * dx, [20.0, 20.0])
+    assert pb.inadmissible() is None
+
+
+def test_activation_keeps_a_new_contact_at_its_fraction_of_dhat(monkeypatch):
+    pb, x, dx, distances = _corner_step(monkeypatch, True, 0.9, 0.34, 0.1)
+    assert distances(x).min() > DHAT  # every pair beyond dhat at the start
+    alpha = pb.max_step(dx)
+    assert distances(x + alpha * dx).min() == pytest.approx(0.9 * DHAT, rel=1e-9)

@@ -42,6 +42,13 @@ turns by less than 45° at a node) is therefore inadmissible, like an intersecti
 searches never step over it. (Deeper behind the line lies the particle itself, or, at a corner
 sharper than 45°, the outside beyond its next edge.) The wedge is an ``O(delta theta)``
 exclusion zone around convex corners, of the order of the polygon's own geometric error.
+The collision-free step (ipctk's CCD) knows only the polygon, so a Newton step may end in a
+wedge; the line search then meets an infinite energy at its first trial. With ``WEDGE_STEP``
+:meth:`~SmoothPeriodicBarrier.max_step` also stops where a vertex would cross the line of a
+candidate edge inside its ramp window, and with ``ACTIVATION`` where a pair beyond dhat would
+come closer than that fraction of dhat in one step (a contact the Newton model does not yet
+see). Both are off: replayed steps near jamming do not get cheaper with them
+(``benchmarks/newton_trace.py``).
 Pairs of a particle with its own surface (self-contact) are only counted where ``d_e > 0``:
 behind its own lines lie its own vertices beyond the exclusion width, which are not contacts.
 
@@ -60,9 +67,15 @@ from numpy.typing import NDArray
 
 from hydrogel_dolfinx.contact.barrier import PeriodicBarrier, barrier
 
-__all__ = ["RAMP", "SmoothPeriodicBarrier", "line_partition_terms", "project_psd", "ramp"]
+__all__ = ["RAMP", "SmoothPeriodicBarrier", "first_root", "line_partition_terms", "project_psd",
+           "ramp"]
 
 RAMP = 0.5  # ramp half-width over dhat (before the quarter-edge bound)
+# optional step limits beyond the collision-free step (module docstring; off: measured in
+# benchmarks/newton_trace.py, not adopted): stop at the wedge; bring a pair now beyond dhat no
+# closer than ACTIVATION × dhat
+WEDGE_STEP = False
+ACTIVATION: float | None = None
 
 # (v, a, b) -> (r, e) = (v - a, b - a), dofs (vx, vy, ax, ay, bx, by) -> (rx, ry, ex, ey)
 _M = np.array([[1, 0, -1, 0, 0, 0], [0, 1, 0, -1, 0, 0],
@@ -172,6 +185,26 @@ def _orientation(rest: NDArray[np.float64], edges: NDArray[np.int64],
     return np.where(area[ring] > 0, 1.0, -1.0)
 
 
+def _cross(p: NDArray[np.float64], q: NDArray[np.float64]) -> NDArray[np.float64]:
+    return p[:, 0] * q[:, 1] - p[:, 1] * q[:, 0]
+
+
+def first_root(c0, c1, c2, upper: float) -> NDArray[np.float64]:
+    """Per row the smallest t in (0, upper] with ``c0 + c1 t + c2 t² = 0`` (rows with
+    ``c0 > 0``), or ``upper`` where there is none."""
+    c0, c1, c2 = (np.asarray(c, dtype=np.float64) for c in (c0, c1, c2))
+    t = np.full(c0.shape, float(upper))
+    # the two roots without cancellation: w/c2 and c0/w, w = -(c1 + sgn(c1) √disc)/2
+    disc = c1**2 - 4.0 * c2 * c0
+    real = disc >= 0
+    w = -0.5 * (c1 + np.copysign(np.sqrt(np.where(real, disc, 0.0)), c1))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        for r in (w / c2, c0 / w):
+            ok = real & np.isfinite(r) & (r > 0) & (r < t)
+            t[ok] = r[ok]
+    return t
+
+
 class SmoothPeriodicBarrier(PeriodicBarrier):
     """:class:`~hydrogel_dolfinx.contact.barrier.PeriodicBarrier` with the partition-of-unity
     energy of the module docstring (same constructor, candidates, images, CCD and queries;
@@ -242,6 +275,49 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         self._check()
         d, omega = self._pair_terms(0)[:2]
         return (omega > 0) & (d > 0) & (d < self.law.dhat)
+
+    def max_step(self, dx) -> float:
+        """The collision-free step of the plain kernel; optionally (``WEDGE_STEP``,
+        ``ACTIVATION``) also stopped where, for a candidate pair of a vertex and another
+        particle's (or an image's) edge inside that edge's ramp window, the line distance
+        would fall to 0 (the wedge, module docstring) or, for a pair beyond dhat now, to
+        ``ACTIVATION × dhat``. Only the current candidates are checked: a vertex reaching
+        another edge's wedge in one step is still caught by :meth:`inadmissible` (the line
+        search's infinite energy)."""
+        alpha = super().max_step(dx)
+        if not WEDGE_STEP and ACTIVATION is None:
+            return alpha
+        dx = np.asarray(dx, dtype=np.float64).reshape(-1, 2)
+        cedge = self._cedges[self._ce]
+        other = ((self.owner[self._cv] != self.owner[self.edges[self._origin[self._ce], 0]])
+                 | (self._ce >= self.edges.shape[0]))
+        d, dhat = self._pair_terms(0)[0], self.law.dhat
+        beyond = d > dhat
+        pick = np.flatnonzero(other & (d > 0) & (beyond if not WEDGE_STEP else True)
+                              & (~beyond if ACTIVATION is None else True))
+        if pick.size == 0 or alpha <= 0:
+            return alpha
+        target = np.where(beyond[pick], ACTIVATION or 0.0, 0.0) * dhat
+        yc, dz = self._yc, dx[self._map]
+        iv, ia, ib = self._cv[pick], cedge[pick, 0], cedge[pick, 1]
+        r0, e0 = yc[iv] - yc[ia], yc[ib] - yc[ia]
+        dr, de = dz[iv] - dz[ia], dz[ib] - dz[ia]
+        sign = self.sign[self._origin[self._ce[pick]]]
+        # sign · (r × e)(t) = d(t) L(t): where it first falls to target · L (L the length now,
+        # exact for the wedge's target 0)
+        length0 = np.linalg.norm(e0, axis=1)
+        t = first_root(sign * _cross(r0, e0) - target * length0,
+                       sign * (_cross(r0, de) + _cross(dr, e0)), sign * _cross(dr, de), alpha)
+        hit = np.flatnonzero(t < alpha)
+        if hit.size == 0:
+            return alpha
+        th = t[hit, None]
+        r, e = r0[hit] + th * dr[hit], e0[hit] + th * de[hit]
+        length = np.linalg.norm(e, axis=1)
+        along = np.einsum("pi,pi->p", r, e) / np.maximum(length, 1e-300)
+        ends = self._map[cedge[pick[hit]]]
+        window = (along > -self.delta[ends[:, 0]]) & (along < length + self.delta[ends[:, 1]])
+        return float(t[hit][window].min(initial=alpha))
 
     def inadmissible(self) -> str | None:
         """Why the current state is outside the model's domain, or None: crossing edges, a
