@@ -56,6 +56,8 @@ VARIANTS = {
                     "smooth barrier, d̂ = 0.03"),
     "smooth_0.01": (["--contact", "smooth-barrier", "--barrier-width", "0.01"],
                     "smooth barrier, d̂ = 0.01"),
+    "smooth_0.003": (["--contact", "smooth-barrier", "--barrier-width", "0.003"],
+                     "smooth barrier, d̂ = 0.003"),
     "smooth_0.03_h0.05": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
                            "--resolution", "fine"], "smooth barrier, d̂ = 0.03, h = 0.05"),
     "smooth_0.03_h0.035": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
@@ -68,6 +70,9 @@ VARIANTS = {
     "smooth_0.03_h0.035_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
                                      "--resolution", "accurate", "--polish", "definite"],
                                     "smooth barrier, d̂ = 0.03, h = 0.035"),
+    # d̂ = 0.003 is run with the definite polish only (d̂ = 0.01 already needed it)
+    "smooth_0.003_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.003",
+                               "--polish", "definite"], "smooth barrier, d̂ = 0.003"),
     # the definite polish against the plain one, on runs the plain polish completes
     "smooth_0.03_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
                               "--polish", "definite"],
@@ -77,6 +82,7 @@ VARIANTS = {
 # (benchmarks/newton_budget.py compares 100 on the node-pair runs)
 BUDGET = ("--newton-iterations", "40")
 POOLED = {"smooth_0.01_definite": "smooth_0.01",  # variant: the variant it is reported with
+          "smooth_0.003_definite": "smooth_0.003",
           "smooth_0.03_h0.035_definite": "smooth_0.03_h0.035"}
 COLUMNS = ("phi", "pressure", "pressure_monolith", "mu_linear", "mu_step", "skin_fraction",
            "energy_elastic", "energy_contact", "pressure_contact", "snes_iterations",
@@ -179,9 +185,10 @@ def _extrapolate(groups: dict, n_omega: str, edges, prefix: str) -> list[list]:
         cells = [f"{m:.4f} ± {s:.4f}" if n > 1 else "—"
                  for m, s, n in (series[v][b] for v in variants)]
         mu0 = "—"
-        if prefix == "smooth":  # converged in d̂ or not: the two smallest d̂ against each other
-            (m1, s1, n1), (m2, s2, n2) = series[variants[-1]][b], series[variants[-2]][b]
-            if n1 > 1 and n2 > 1:
+        reached = [series[v][b] for v in variants if series[v][b][2] > 1]
+        if prefix == "smooth":  # converged in d̂ or not: the two smallest d̂ that reached the bin
+            if len(reached) >= 2:
+                (m2, s2, _), (m1, s1, _) = reached[-2:]
                 mu0 = f"{100 * (m1 / m2 - 1):+.1f} ± {100 * np.hypot(s1, s2) / m2:.1f} %"
         elif len(pts) >= 2:
             d, m, s, _ = (np.array(x, float) for x in zip(*pts, strict=True))
@@ -416,8 +423,9 @@ def report(args) -> list[Path]:
                         "(with two d̂ it is the line through them; `contact_friction.md` shows "
                         "that the plain barrier's discretisation friction does not vanish as "
                         "d̂ → 0).",
-             "smooth": "The last column compares the two smallest d̂ (relative difference, "
-                       "± from the two standard errors): where it is small, μ is converged in "
+             "smooth": "The last column compares the two smallest d̂ with runs in the bin "
+                       "(relative difference, ± from the two standard errors): where it is "
+                       "small, μ is converged in "
                        "d̂ at this mesh. The smooth barrier has no discretisation friction on "
                        "flat surfaces (`contact_friction.md`)."}
     for n_omega in N_OMEGAS:
@@ -428,7 +436,7 @@ def report(args) -> list[Path]:
             lines += [f"### μ(Π) as d̂ → 0, {names[0].split(',')[0]}, NΩ = {n_omega} "
                       "(default mesh)", "", note, ""]
             last = ("linear in d̂, at d̂ = 0" if prefix == "barrier" else
-                    f"{names[-1].split('= ')[-1]} against {names[-2].split('= ')[-1]}")
+                    "smallest d̂ against the next (of those in the bin)")
             lines += harness.table(["Π bin", *names, last],
                                    _extrapolate(groups, n_omega, edges, prefix)) + [""]
         lines += _mesh_lines(groups, n_omega, edges)
