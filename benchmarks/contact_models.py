@@ -185,10 +185,9 @@ def _extrapolate(groups: dict, n_omega: str, edges, prefix: str) -> list[list]:
         cells = [f"{m:.4f} ± {s:.4f}" if n > 1 else "—"
                  for m, s, n in (series[v][b] for v in variants)]
         mu0 = "—"
-        reached = [series[v][b] for v in variants if series[v][b][2] > 1]
         if prefix == "smooth":  # converged in d̂ or not: the two smallest d̂ that reached the bin
-            if len(reached) >= 2:
-                (m2, s2, _), (m1, s1, _) = reached[-2:]
+            if len(pts) >= 2:
+                (_, m2, s2, _), (_, m1, s1, _) = pts[-2:]
                 mu0 = f"{100 * (m1 / m2 - 1):+.1f} ± {100 * np.hypot(s1, s2) / m2:.1f} %"
         elif len(pts) >= 2:
             d, m, s, _ = (np.array(x, float) for x in zip(*pts, strict=True))
