@@ -103,6 +103,7 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     interrupted = _checkpoint_rows(tmp_path / "cut" / "checkpoint.npz")
+    killed = json.loads((tmp_path / "cut" / "run.json").read_text())
     # the same command without --resume refuses to overwrite the run
     again = subprocess.run(_cli(tmp_path / "cut"), env=env, capture_output=True, text=True)
     assert again.returncode == 2 and "--resume" in again.stderr
@@ -111,6 +112,11 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
     full = _read(tmp_path / "full" / "compression.csv")
     cut = _read(tmp_path / "cut" / "compression.csv")
     assert 3 <= interrupted < len(full)
+    # the killed invocation's time, kept to its last checkpoint, is added on resume
+    resumed = json.loads((tmp_path / "cut" / "run.json").read_text())
+    assert "wall_s" not in killed and killed["wall_s_running"] > 0
+    assert "wall_s_running" not in resumed and resumed["interrupted_invocations"] == 1
+    assert resumed["wall_s"] > killed["wall_s_running"]
     assert len(cut) == len(full)
     for a, b in zip(full, cut, strict=True):
         for key in a:
@@ -119,8 +125,6 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
             assert a[key] == b[key], (key, a[key], b[key])  # bit-identical states
     # snapshots: each is the first state at or past its φ, in both runs; the resumed run
     # keeps the ones saved before the kill and adds the later ones
-    import json
-
     def snaps(run):
         out = {}
         for f in sorted((tmp_path / run / "snapshots").glob("*.npz")):

@@ -64,8 +64,9 @@ class Recorder:
 
     def __init__(self, run: RunDirectory, model: PackingModel, control: CompressionControl,
                  rows: list[dict], *, snapshots=(), fields: bool = False,
-                 progress: bool = True, log=None):
+                 progress: bool = True, log=None, started: float | None = None):
         self.run, self.model, self.control, self.rows = run, model, control, rows
+        self.started = time.perf_counter() if started is None else started
         comm = model.comm
         self.say = log if (log is not None and comm.rank == 0) else (lambda *_: None)
         self.writer = None
@@ -127,6 +128,7 @@ class Recorder:
         X, u = model.gather_state()
         # the checkpoint holds the controller as the next step will use it
         self.run.save(X, u, model.box, rows, {"delta": next_delta})
+        self.run.record_wall(time.perf_counter() - self.started)
         if self.writer is not None:
             self.writer.write(row["step"], local_fields(model))
         for phi in [p for p in self.pending if row["phi"] >= p]:
@@ -279,14 +281,14 @@ def compress(config: PackingConfig, control: CompressionControl, out, *, resume:
         controller.delta = state["delta"]
     run.update_json(mesh=model.statistics(), status="running")
     recorder = Recorder(run, model, control, rows, snapshots=snapshots, fields=fields,
-                        progress=progress, log=log)
+                        progress=progress, log=log, started=t_start)
     status = "completed"
     try:
         if not rows:
             try:
                 _first_state(model, control, run, recorder, controller.delta)
             except RuntimeError:
-                run.add_to_json(wall_s=time.perf_counter() - t_start)
+                run.end_invocation(time.perf_counter() - t_start)
                 run.update_json(status="failed: first state past jamming did not converge")
                 raise
         long_tried = False  # one long relaxation per accepted state
@@ -301,9 +303,9 @@ def compress(config: PackingConfig, control: CompressionControl, out, *, resume:
     finally:
         recorder.close()
         model.close(release=sys.exc_info()[0] is None)  # no collective after an exception
-    # wall_s: the total of the invocations that ended (resumed and extended ones added; one
-    # that was killed records none)
-    run.add_to_json(wall_s=time.perf_counter() - t_start)
+    # wall_s: the total of the invocations (resumed and extended ones added; one that was
+    # killed counts to its last accepted state, see RunDirectory.record_wall)
+    run.end_invocation(time.perf_counter() - t_start)
     run.update_json(status=status, n_rows=len(rows))
     if status != "completed":
         raise CompressionStopped(f"compression {status} at φ = {rows[-1]['phi']:.4f}, "

@@ -148,6 +148,9 @@ class RunDirectory:
             listed = "; ".join(f"{option(n)} (saved {a!r}, given {b!r})" for n, a, b in differ)
             raise ValueError(f"--resume: these parameters differ from the saved run in "
                              f"{self.path} and would change its states: {listed}")
+        if "wall_s_running" in data:  # an invocation that was killed: counted to its last state
+            data["wall_s"] = data.get("wall_s", 0) + data.pop("wall_s_running")
+            data["interrupted_invocations"] = data.get("interrupted_invocations", 0) + 1
         if saved != given:  # a new target or budget: recorded, the states stay valid
             data.setdefault("extended", []).append(
                 {"at": time.strftime("%Y-%m-%dT%H:%M:%S"), "from": saved})
@@ -183,6 +186,20 @@ class RunDirectory:
         if self.comm.rank == 0:
             data = self.read_json()
             data.update({k: data.get(k, 0) + v for k, v in counts.items()})
+            self.write_json(data)
+
+    def record_wall(self, seconds: float) -> None:
+        """The running invocation's wall time so far, written at each checkpoint: if the
+        invocation is killed, the next resume adds it to ``wall_s`` (to its last accepted
+        state) instead of losing it."""
+        self.update_json(wall_s_running=seconds)
+
+    def end_invocation(self, seconds: float) -> None:
+        """Add the ending invocation's wall time to ``wall_s``."""
+        if self.comm.rank == 0:
+            data = self.read_json()
+            data.pop("wall_s_running", None)
+            data["wall_s"] = data.get("wall_s", 0) + seconds
             self.write_json(data)
 
     # -- table and checkpoint --------------------------------------------------------------------
