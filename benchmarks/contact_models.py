@@ -329,6 +329,47 @@ def _skin_free_lines(groups: dict) -> list[str]:
     return lines + [f"![μ(Π) as h → 0 and the skin-free estimate]({figure.name})", ""]
 
 
+DHAT_LEVELS = ("smooth_0.03", "smooth_0.01", "smooth_0.003")  # d̂ ↓, on the default mesh
+
+
+def _dhat_seed_rows(groups: dict, n_omega: str) -> list[list]:
+    """Per seed that every d̂ of DHAT_LEVELS took to the target, per wide Π bin: μ at each d̂
+    and the ratios of successive d̂ (the same packing, so seed-to-seed spread drops out)."""
+    rows = []
+    for seed in sorted({r["seed"] for r in _common(groups, n_omega, DHAT_LEVELS)[0]}):
+        per = [runsets.binned([r for r in groups[(v, n_omega)] if r["seed"] == seed],
+                              "mu_linear", SKIN_FREE_EDGES) for v in DHAT_LEVELS]
+        for b, (lo, hi) in enumerate(zip(SKIN_FREE_EDGES[:-1], SKIN_FREE_EDGES[1:],
+                                         strict=True)):
+            mu = [lv[b][0] for lv in per]
+            rows.append([seed, f"{lo:g}–{min(hi, TARGET):g}",
+                         *(f"{m:.4f} ± {lv[b][1]:.4f} ({lv[b][2]})"
+                           for m, lv in zip(mu, per, strict=True)),
+                         *(f"{100 * (b_ / a - 1):+.1f} %"
+                           for a, b_ in zip(mu[:-1], mu[1:], strict=True))])
+    return rows
+
+
+def _dhat_seed_lines(groups: dict) -> list[str]:
+    lines = []
+    for n_omega in N_OMEGAS:
+        rows = _dhat_seed_rows(groups, n_omega) if all(
+            (v, n_omega) in groups for v in DHAT_LEVELS) else []
+        if not rows:
+            continue
+        if not lines:
+            lines = ["### μ as d̂ → 0 on the same packings (smooth barrier, default mesh)", "",
+                     "The seeds that d̂ = 0.03, 0.01 and 0.003 all took to Π = 10, seed by "
+                     "seed. The estimate above takes the d̂ correction from the first step "
+                     "(0.03 → 0.01) only; where the second step changes μ as much or more, "
+                     "μ is not converged in d̂ at this mesh and that correction understates "
+                     "it.", ""]
+        lines += [f"NΩ = {n_omega}:", "",
+                  *harness.table(["seed", "Π bin", "d̂ = 0.03", "d̂ = 0.01", "d̂ = 0.003",
+                                  "0.03 → 0.01", "0.01 → 0.003"], rows), ""]
+    return lines
+
+
 def _skin_free_figure(groups: dict, path: Path) -> Path:
     """Per NΩ: μ(Π) in 1-NkT bins on the three meshes (same seeds), and the estimate μ*."""
     edges = np.arange(0.0, TARGET + 1.0, 1.0)
@@ -450,7 +491,7 @@ def report(args) -> list[Path]:
             for row, (m, s, n) in zip(rows, bins, strict=True):
                 row.append(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—")
         lines += harness.table(header, rows) + [""]
-    lines += _skin_free_lines(groups)
+    lines += _skin_free_lines(groups) + _dhat_seed_lines(groups)
     lines += _facet_lines(data)
     figure = _figure(groups, edges, harness.output_dir(NAME) / "contact_models.png")
     lines += [f"![μ(Π), skin fraction, Π(φ)]({figure.name})", ""]
