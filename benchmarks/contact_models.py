@@ -7,7 +7,8 @@ free swelling to Π = 10 NkT with μ at every state:
 * the barrier on the default mesh for d̂ = 0.1, 0.03, 0.01 (and 0.003 where it runs);
 * the barrier at the smallest d̂ on the finer meshes h = 0.05 and 0.035;
 * the smooth barrier (partition of unity over the edges: no discretisation friction) for
-  d̂ = 0.1, 0.03, 0.01 on the default mesh, and d̂ = 0.03 on h = 0.05 and 0.035.
+  d̂ = 0.1, 0.03, 0.01 (and 0.003) on the default mesh, d̂ = 0.03 on h = 0.05 and 0.035, and
+  d̂ = 0.01 on h = 0.05 (is the step in d̂ the same on both meshes?).
 
 Per variant and NΩ: μ(Π) binned in 1-NkT bins over the tangent states (mean ± s.e. over the
 states of all seeds), Π(φ) against the monolith, the skin fraction 1 − A_gel/A_cell, the
@@ -73,6 +74,11 @@ VARIANTS = {
     # d̂ = 0.003 is run with the definite polish only (d̂ = 0.01 already needed it)
     "smooth_0.003_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.003",
                                "--polish", "definite"], "smooth barrier, d̂ = 0.003"),
+    # d̂ = 0.01 on the refined mesh: does the d̂ step depend on h (the skin-free estimate
+    # assumes it does not)?
+    "smooth_0.01_h0.05": (["--contact", "smooth-barrier", "--barrier-width", "0.01",
+                           "--resolution", "fine", "--polish", "definite"],
+                          "smooth barrier, d̂ = 0.01, h = 0.05"),
     # the definite polish against the plain one, on runs the plain polish completes
     "smooth_0.03_definite": (["--contact", "smooth-barrier", "--barrier-width", "0.03",
                               "--polish", "definite"],
@@ -239,7 +245,8 @@ def _mesh_lines(groups: dict, n_omega: str, edges) -> list[str]:
         if not seeds:
             continue
         base = VARIANTS[_refined(fine)][1]
-        lines += [f"### μ(Π) as h → 0: {base}, NΩ = {n_omega}", "",
+        lines += [f"### μ(Π) from h = 0.07 to {VARIANTS[fine][1].rsplit(', ', 1)[-1]}: "
+                  f"{base}, NΩ = {n_omega}", "",
                   f"The same seeds ({', '.join(map(str, seeds))}: those the refined mesh "
                   f"took to Π = {TARGET:g}) on the default mesh (h = 0.07) and refined "
                   f"({VARIANTS[fine][1].rsplit(', ', 1)[-1]}); the paths differ "
@@ -330,44 +337,71 @@ def _skin_free_lines(groups: dict) -> list[str]:
 
 
 DHAT_LEVELS = ("smooth_0.03", "smooth_0.01", "smooth_0.003")  # d̂ ↓, on the default mesh
+# d̂ = 0.03 → 0.01 on h = 0.07 and on h = 0.05: the skin-free estimate assumes the d̂ and h
+# effects separate, i.e. the same step on both meshes
+DHAT_MESH_LEVELS = ("smooth_0.03", "smooth_0.01", "smooth_0.03_h0.05", "smooth_0.01_h0.05")
 
 
-def _dhat_seed_rows(groups: dict, n_omega: str) -> list[list]:
-    """Per seed that every d̂ of DHAT_LEVELS took to the target, per wide Π bin: μ at each d̂
-    and the ratios of successive d̂ (the same packing, so seed-to-seed spread drops out)."""
-    rows = []
-    for seed in sorted({r["seed"] for r in _common(groups, n_omega, DHAT_LEVELS)[0]}):
+def _seed_rows(groups: dict, n_omega: str, levels, steps) -> list[list]:
+    """Per seed that every variant of ``levels`` took to the target, per wide Π bin: μ of each
+    and the relative change of each (i, j) of ``steps``, μ_j/μ_i − 1 (the same packing, so
+    the spread between packings drops out)."""
+    rows, changes = [], {}
+    bins = [f"{lo:g}–{min(hi, TARGET):g}"
+            for lo, hi in zip(SKIN_FREE_EDGES[:-1], SKIN_FREE_EDGES[1:], strict=True)]
+    seeds = sorted({r["seed"] for r in _common(groups, n_omega, levels)[0]})
+    for seed in seeds:
         per = [runsets.binned([r for r in groups[(v, n_omega)] if r["seed"] == seed],
-                              "mu_linear", SKIN_FREE_EDGES) for v in DHAT_LEVELS]
-        for b, (lo, hi) in enumerate(zip(SKIN_FREE_EDGES[:-1], SKIN_FREE_EDGES[1:],
-                                         strict=True)):
+                              "mu_linear", SKIN_FREE_EDGES) for v in levels]
+        for b, name in enumerate(bins):
             mu = [lv[b][0] for lv in per]
-            rows.append([seed, f"{lo:g}–{min(hi, TARGET):g}",
-                         *(f"{m:.4f} ± {lv[b][1]:.4f} ({lv[b][2]})"
-                           for m, lv in zip(mu, per, strict=True)),
-                         *(f"{100 * (b_ / a - 1):+.1f} %"
-                           for a, b_ in zip(mu[:-1], mu[1:], strict=True))])
+            change = [100 * (mu[j] / mu[i] - 1) for i, j in steps]
+            changes.setdefault(name, []).append(change)
+            rows.append([seed, name, *(f"{m:.4f} ± {lv[b][1]:.4f} ({lv[b][2]})"
+                                       for m, lv in zip(mu, per, strict=True)),
+                         *(f"{c:+.1f} %" for c in change)])
+    if len(seeds) > 1:  # the packings are independent: mean ± standard error over seeds
+        for name in bins:
+            c = np.array(changes[name])
+            se = c.std(axis=0, ddof=1) / np.sqrt(len(c))
+            rows.append([f"mean of {len(seeds)}", name, *([""] * len(levels)),
+                         *(f"{m:+.1f} ± {e:.1f} %" for m, e in zip(c.mean(axis=0), se,
+                                                                 strict=True))])
     return rows
 
 
-def _dhat_seed_lines(groups: dict) -> list[str]:
+def _seed_tables(groups: dict, levels, steps, header, intro) -> list[str]:
     lines = []
     for n_omega in N_OMEGAS:
-        rows = _dhat_seed_rows(groups, n_omega) if all(
-            (v, n_omega) in groups for v in DHAT_LEVELS) else []
-        if not rows:
-            continue
-        if not lines:
-            lines = ["### μ as d̂ → 0 on the same packings (smooth barrier, default mesh)", "",
-                     "The seeds that d̂ = 0.03, 0.01 and 0.003 all took to Π = 10, seed by "
-                     "seed. The estimate above takes the d̂ correction from the first step "
-                     "(0.03 → 0.01) only; where the second step changes μ as much or more, "
-                     "μ is not converged in d̂ at this mesh and that correction understates "
-                     "it.", ""]
-        lines += [f"NΩ = {n_omega}:", "",
-                  *harness.table(["seed", "Π bin", "d̂ = 0.03", "d̂ = 0.01", "d̂ = 0.003",
-                                  "0.03 → 0.01", "0.01 → 0.003"], rows), ""]
+        rows = (_seed_rows(groups, n_omega, levels, steps)
+                if all((v, n_omega) in groups for v in levels) else [])
+        if rows:
+            lines += (intro if not lines else []) + [f"NΩ = {n_omega}:", "",
+                                                     *harness.table(header, rows), ""]
     return lines
+
+
+def _dhat_seed_lines(groups: dict) -> list[str]:
+    lines = _seed_tables(
+        groups, DHAT_LEVELS, [(0, 1), (1, 2)],
+        ["seed", "Π bin", "d̂ = 0.03", "d̂ = 0.01", "d̂ = 0.003", "0.03 → 0.01",
+         "0.01 → 0.003"],
+        ["### μ as d̂ → 0 on the same packings (smooth barrier, default mesh)", "",
+         "The seeds that d̂ = 0.03, 0.01 and 0.003 all took to Π = 10, seed by seed. The "
+         "estimate above takes the d̂ correction from the first step (0.03 → 0.01) only; "
+         "where the second step changes μ as much or more, μ is not converged in d̂ at this "
+         "mesh and that correction understates it.", ""])
+    return lines + _seed_tables(
+        groups, DHAT_MESH_LEVELS, [(0, 1), (2, 3)],
+        ["seed", "Π bin", "d̂ = 0.03, h = 0.07", "d̂ = 0.01, h = 0.07", "d̂ = 0.03, h = 0.05",
+         "d̂ = 0.01, h = 0.05", "0.03 → 0.01 at h = 0.07", "0.03 → 0.01 at h = 0.05"],
+        ["### The d̂ step on two meshes, same packings (smooth barrier)", "",
+         "The seeds that d̂ = 0.03 and 0.01 took to Π = 10 on both h = 0.07 and h = 0.05. "
+         "The skin-free estimate multiplies the finest mesh's μ by the d̂ factor of the "
+         "default mesh, which assumes the d̂ and h effects separate: the same step on both "
+         "meshes. A step that shrinks as h falls means part of the d̂ effect is a mesh "
+         "effect. The last rows: mean ± standard error of the steps over the seeds "
+         "(independent packings).", ""])
 
 
 def _skin_free_figure(groups: dict, path: Path) -> Path:

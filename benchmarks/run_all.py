@@ -94,7 +94,7 @@ BENCHMARKS = (
     Benchmark("fixed_barrier", "Barrier μ at fixed states: d̂ and h", ("fixed_barrier.md",)),
     Benchmark("facet_partners", "The barrier's facet partner rule", ("facet_partners.md",)),
     Benchmark("contact_friction", "Friction of the discretised contact laws",
-              ("contact_friction.md",), ("contact_friction.png",)),
+              ("contact_friction.md",), ("contact_friction.png", "contact_friction_curved.png")),
     Benchmark("paper_definitions", "The paper's slip, facet strain and centroid strain, "
               "read every way", ("paper_definitions.md",), ("paper_definitions.png",)),
     Benchmark("paper_solver", "The paper's solver: gradient descent stopped early",

@@ -23,7 +23,12 @@ both edges at ``u``), so on a straight surface the two ramps at ``u`` cross-fade
 **A flat surface is frictionless**, at every mesh and dhat: the energy of a vertex at gap
 ``g`` is ``w kappa b(g)`` at any lateral position. On a curved surface the lines deviate from
 the polygon by ``O(delta theta)`` inside a ramp (``theta`` the turn of the surface at a node),
-``O(h^2)`` once ``delta`` is tied to the mesh. ``E`` is C^2 (``psi``, ``b`` and the line
+``O(h^2)`` once ``delta`` is tied to the mesh. What that leaves on a curved polygon
+(``benchmarks/contact_friction.py``, "Curved surfaces"): above a convex node the weights add
+up to less than one where ``gap × theta`` is not small against ``delta``, and once the gap is
+not large against the polygon's sagitta the gap itself alternates between nodes and edges;
+both resist sliding (up to 0.02 of the normal force for dhat <= 0.03 at h = 0.07, in
+registry). ``E`` is C^2 (``psi``, ``b`` and the line
 distance are), so Newton sees no kink at any closest-feature change.
 
 The ramp half-width is ``delta_u = min(ramp · dhat, 0.25 × the shorter dry edge at u)``:
