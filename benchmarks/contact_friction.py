@@ -68,6 +68,15 @@ def _rectangle(x0, n, spacing, y0, y1, fine_top):
     return np.vstack([bottom, coarse((x1, y0), (x1, y1)), top, coarse((x0, y1), (x0, y0))])
 
 
+def _bisect_gap(forces, target, lo, hi):
+    """The gap in [lo, hi] at which the normal force of ``forces(gap, 0)`` is ``target``
+    (bisection: the force falls with the gap)."""
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if forces(mid, 0.0)[1] > target else (lo, mid)
+    return 0.5 * (lo + hi)
+
+
 class Pair:
     """Blocks A (below, top side at y = 0) and B (above, bottom side at y = gap)."""
 
@@ -111,12 +120,8 @@ class Pair:
         return float(f[0]), float(f[1])
 
     def gap_at(self, pressure, lo, hi):
-        """The gap at which F_n / LENGTH = pressure (bisection; F_n falls with the gap)."""
-        target = pressure * LENGTH
-        for _ in range(80):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.forces(mid, 0.0)[1] > target else (lo, mid)
-        return 0.5 * (lo + hi)
+        """The gap at which F_n / LENGTH = pressure."""
+        return _bisect_gap(self.forces, pressure * LENGTH, lo, hi)
 
 
 class CurvedPair:
@@ -172,12 +177,8 @@ class CurvedPair:
         return float(torque / self.rho), float(np.sum(f * r))
 
     def gap_at(self, pressure, lo, hi):
-        """The gap at which F_n over the arc length rho · ARC is ``pressure`` (bisection)."""
-        target = pressure * self.rho * ARC
-        for _ in range(80):
-            mid = 0.5 * (lo + hi)
-            lo, hi = (mid, hi) if self.forces(mid, 0.0)[1] > target else (lo, mid)
-        return 0.5 * (lo + hi)
+        """The gap at which F_n over the arc length rho · ARC is ``pressure``."""
+        return _bisect_gap(self.forces, pressure * self.rho * ARC, lo, hi)
 
 
 def coverage(polygon, points, delta, reach):
@@ -233,16 +234,22 @@ def _case(law, h, pressure, stretch, ratio):
             "fn": f[:, 1].tolist(), "friction": float(np.abs(f[:, 0]).max() / f[:, 1].mean())}
 
 
-def _laws(h, j0):
+def _barrier_law(kind, dhat, j0):
+    """A barrier law of the given kind with the package's stiffness rule."""
     from hydrogel_dolfinx.config import PackingConfig
     from hydrogel_dolfinx.contact.barrier_item import stiffness
+
+    return {"kind": kind, "dhat": dhat,
+            "stiffness": stiffness(dhat, PackingConfig().barrier_pressure, j0)}
+
+
+def _laws(h, j0):
     from hydrogel_dolfinx.contact.node_pair import ContactLaw
 
     out = {"node pairs": {"kind": "node_pair", "law": ContactLaw(V0=h * h, R=0.6)}}
     for kind in ("barrier", "smooth-barrier"):
         for dhat in DHATS:
-            out[f"{kind} {dhat:g}"] = {"kind": kind, "dhat": dhat, "stiffness": stiffness(
-                dhat, PackingConfig().barrier_pressure, j0)}
+            out[f"{kind} {dhat:g}"] = _barrier_law(kind, dhat, j0)
     return out
 
 
@@ -266,11 +273,7 @@ def run(args) -> None:
     data["curved"] = []
     for h in SPACINGS:
         for dhat in CURVED_DHATS:
-            from hydrogel_dolfinx.config import PackingConfig
-            from hydrogel_dolfinx.contact.barrier_item import stiffness
-
-            law = {"kind": "smooth-barrier", "dhat": dhat,
-                   "stiffness": stiffness(dhat, PackingConfig().barrier_pressure, j0)}
+            law = _barrier_law("smooth-barrier", dhat, j0)
             for pressure in PRESSURES:
                 for registry, ratio in (("commensurate", 1.0),
                                         ("incommensurate", INCOMMENSURATE)):
@@ -282,6 +285,12 @@ def run(args) -> None:
                           f"friction={case['friction']:.3g}", flush=True)
                     data["curved"].append(case)
     harness.write_data(NAME, data)
+
+
+def _incommensurate(cases, case):
+    """The incommensurate case of the same law, h and pressure as ``case``."""
+    return next(d for d in cases if d["registry"] == "incommensurate"
+                and all(d[k] == case[k] for k in ("law", "h", "pressure")))
 
 
 def report(args) -> list[Path]:
@@ -298,8 +307,7 @@ def report(args) -> list[Path]:
     for c in cases:
         if c["registry"] != "commensurate":
             continue
-        inc = next(d for d in cases if d["registry"] == "incommensurate" and d["law"] == c["law"]
-                   and d["h"] == c["h"] and d["pressure"] == c["pressure"])
+        inc = _incommensurate(cases, c)
         scale = c["dhat"] if c["dhat"] else 0.6
         rows.append([c["law"], f"{c['h']:g}", f"{c['spacing']:.3f}", f"{c['pressure']:g}",
                      f"{c['gap']:.4f}", f"{c['gap'] / c['spacing']:.3f}",
@@ -334,8 +342,7 @@ def _curved_lines(cases) -> list[str]:
     for c in cases:
         if c["registry"] != "commensurate":
             continue
-        inc = next(d for d in cases if d["registry"] == "incommensurate" and d["h"] == c["h"]
-                   and d["dhat"] == c["dhat"] and d["pressure"] == c["pressure"])
+        inc = _incommensurate(cases, c)
         rows.append([c["law"], f"{c['h']:g}", f"{c['pressure']:g}", f"{c['gap']:.4f}",
                      f"{c['sagitta']:.5f}", f"{c['gap'] / c['sagitta']:.1f}",
                      f"{c['coverage_min']:.3f}", f"{c['friction']:.3g}",
