@@ -39,13 +39,11 @@ of another machine) keep theirs, so ``--seeds 5`` adds seed 5 to the stored ense
 
 from __future__ import annotations
 
-import fcntl
 import json
 import subprocess
 import sys
 import time
 from collections.abc import Sequence
-from contextlib import contextmanager
 from fractions import Fraction
 from pathlib import Path
 
@@ -100,19 +98,11 @@ def _invocations(out: Path) -> list[dict]:
     return json.loads(path.read_text()) if path.exists() else []
 
 
-@contextmanager
-def _locked(path: Path):
-    """An exclusive lock on ``path`` (created) while the block runs."""
-    with open(path, "w") as lock:
-        fcntl.flock(lock, fcntl.LOCK_EX)
-        yield
-
-
 def _save_invocation(out: Path, record: dict) -> None:
     """Kept beside the runs at once, so that a failure while collecting them loses no
     timing; written atomically, under a lock (invocations may share the folder)."""
     path = out / "invocations.json"
-    with _locked(out / ".invocations.lock"):
+    with harness.locked(out / ".invocations.lock"):
         tmp = path.with_suffix(".tmp")
         tmp.write_text(json.dumps([*_invocations(out), record], indent=1))
         tmp.replace(path)
@@ -150,7 +140,7 @@ def measure(args, name: str, folder: Path, extra: Sequence[str] = (),
     _carried(args, name)  # an ensemble of another n or target stops here, before any run
     if args.runs is None:
         _ensemble(args, out, extra)
-    with _locked(out / ".collect.lock"):  # invocations sharing the folder collect in turn
+    with harness.locked(out / ".collect.lock"):  # invocations sharing the folder collect in turn
         earlier = _carried(args, name)  # read again: another invocation may have added runs
         # invocations: the stored ones, then those of this folder not stored yet
         invocations = list(earlier["invocations"])

@@ -19,6 +19,7 @@ The package's model classes are imported inside the functions that measure, so a
 from __future__ import annotations
 
 import argparse
+import fcntl
 import json
 import math
 import os
@@ -27,6 +28,7 @@ import re
 import sys
 import time
 from collections.abc import Callable, Iterable, Sequence
+from contextlib import contextmanager
 from pathlib import Path
 
 import numpy as np
@@ -135,6 +137,24 @@ def write_data(name: str, data: dict, source: str | None = None) -> Path:
     tmp.write_text(dumps(data) + "\n")
     tmp.replace(path)  # a stopped run never leaves half a file
     return path
+
+
+@contextmanager
+def locked(path: Path):
+    """An exclusive lock on ``path`` (created) while the block runs."""
+    with open(path, "w") as lock:
+        fcntl.flock(lock, fcntl.LOCK_EX)
+        yield
+
+
+def update_data(name: str, change: Callable[[dict], None]) -> Path:
+    """Read, ``change`` in place and store the raw results of ``name`` under a lock, so that
+    processes measuring different parts of one benchmark keep each other's results."""
+    DATA.mkdir(parents=True, exist_ok=True)
+    with locked(data_path(name).with_suffix(".lock")):
+        data = read_data(name, required=False) or {}
+        change(data)
+        return write_data(name, data)
 
 
 def dumps(data: dict) -> str:
