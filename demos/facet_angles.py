@@ -12,8 +12,8 @@
 #
 # `python demos/facet_angles.py [RUN_DIR ...]` (also under `mpiexec -n 2`). With run folders
 # (or their `snapshots` folders), e.g. `results/ens36/*`, their snapshots at these φ are
-# used. Without, 16-particle packings are compressed into the output folder, once; CI mode
-# takes one NΩ, 4 particles and two φ.
+# used (in CI mode too). Without, 16-particle packings are compressed into the output folder,
+# once; CI mode takes one NΩ, 4 particles and two φ.
 
 # +
 # isort: off
@@ -44,7 +44,7 @@ MAX_STEP = 0.05 if CI else 0.01  # compression step in ln L: φ lands within ~2 
 ROBUST = {"min_step": 1e-5, "saddle_retries": 5}  # hard steps near jamming: cut further
 EPS = 1e-4
 OUT = Path(os.environ.get("HYDROGEL_DEMO_OUT", "demos/output/facet_angles"))
-SOURCES = [] if CI else [Path(p) for p in sys.argv[1:]]  # CI ignores the argv
+SOURCES = [Path(p) for p in sys.argv[1:]]
 # -
 
 # ## The states

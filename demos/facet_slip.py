@@ -14,7 +14,7 @@
 # `python demos/facet_slip.py [RUN_DIR | STATE.npz]` (also under `mpiexec -n 2`): without an
 # argument the state is compressed into the output folder (once; CI: 4 particles); a run
 # folder of the ensemble (`results/ens36/n6_nomega1_20_seed1`) is used through its snapshot
-# at φ, a `.npz` state (snapshot or checkpoint) directly.
+# at φ, a `.npz` state (snapshot or checkpoint) directly, in CI mode too.
 
 # +
 # isort: off
@@ -32,7 +32,7 @@ from hydrogel_dolfinx.analysis.state import analyse_state, summary
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.plots.maps import shear_map, slip_map, vertical_facet
-from hydrogel_dolfinx.protocols.compression import snapshot_name, snapshots_at
+from hydrogel_dolfinx.protocols.compression import state_at
 
 CI = bool(os.environ.get("CI"))
 N_SIDE = 2 if CI else 6
@@ -43,7 +43,7 @@ MAX_STEP = 0.05 if CI else 0.01  # compression step in ln L: φ lands within ~2 
 ROBUST = {"min_step": 1e-5, "saddle_retries": 5}  # hard steps near jamming: cut further
 EPS = 1e-4
 OUT = Path(os.environ.get("HYDROGEL_DEMO_OUT", "demos/output/facet_slip"))
-SOURCE = None if CI or len(sys.argv) < 2 else Path(sys.argv[1])  # CI ignores the argv
+SOURCE = Path(sys.argv[1]) if len(sys.argv) > 1 else None
 # -
 
 # ## The state
@@ -51,14 +51,8 @@ SOURCE = None if CI or len(sys.argv) < 2 else Path(sys.argv[1])  # CI ignores th
 # +
 comm = MPI.COMM_WORLD
 t0 = time.perf_counter()
-if SOURCE is not None and SOURCE.suffix == ".npz":
-    run, state = SOURCE.parents[1] if SOURCE.parent.name == "snapshots" else SOURCE.parent, SOURCE
-else:
-    run = SOURCE if SOURCE is not None else OUT / "run"
-    state = run / "snapshots" / f"{snapshot_name(PHI)}.npz"
-    if SOURCE is None:
-        config = PackingConfig(n=N_SIDE, seed=SEED, n_omega=N_OMEGA)
-        (state,) = snapshots_at(config, [PHI], run, comm=comm, max_step=MAX_STEP, **ROBUST)
+run, state = state_at(PHI, SOURCE, config=PackingConfig(n=N_SIDE, seed=SEED, n_omega=N_OMEGA),
+                    out=OUT / "run", comm=comm, max_step=MAX_STEP, **ROBUST)
 model = PackingModel.from_run(run, state=state, comm=comm)
 t1 = time.perf_counter()
 analysis = analyse_state(model, EPS)

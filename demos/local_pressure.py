@@ -9,14 +9,17 @@
 # small particles at higher pressure than large ones, pressure higher mid-facet than at the
 # junctions, and particles with fewer facets at higher pressure.
 #
-# Run with `python demos/local_pressure.py` or under `mpiexec -n 2`; the state is compressed
-# once into the output folder and reused afterwards (CI: a 4-particle packing at lower φ).
+# `python demos/local_pressure.py [RUN_DIR | STATE.npz]` (also under `mpiexec -n 2`): without
+# an argument the state is compressed once into the output folder and reused afterwards (CI: a
+# 4-particle packing at lower φ); a run folder is used through its snapshot at φ, a `.npz`
+# state (snapshot or checkpoint) directly, in CI mode too.
 
 # +
 # isort: off
 import hydrogel_dolfinx  # noqa: F401  (first: loads the DOLFINx wheel, if installed)
 # isort: on
 import os
+import sys
 import time
 from pathlib import Path
 
@@ -26,8 +29,9 @@ from mpi4py import MPI
 from hydrogel_dolfinx.analysis.state import analyse_state, pressure_by_facet_count, summary
 from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
+from hydrogel_dolfinx.plots.curves import fraction_label
 from hydrogel_dolfinx.plots.maps import pressure_map
-from hydrogel_dolfinx.protocols.compression import snapshots_at
+from hydrogel_dolfinx.protocols.compression import state_at
 
 CI = bool(os.environ.get("CI"))
 N_SIDE = 2 if CI else 4  # particles per side
@@ -38,6 +42,7 @@ MAX_STEP = 0.05 if CI else 0.01  # compression step in ln L: φ lands within ~2 
 ROBUST = {"min_step": 1e-5, "saddle_retries": 5}  # hard steps near jamming: cut further
 EPS = 1e-4  # strain of the shear step (the pressure does not need it; the facets do)
 OUT = Path(os.environ.get("HYDROGEL_DEMO_OUT", "demos/output/local_pressure"))
+SOURCE = Path(sys.argv[1]) if len(sys.argv) > 1 else None
 # -
 
 # ## The state
@@ -48,9 +53,8 @@ OUT = Path(os.environ.get("HYDROGEL_DEMO_OUT", "demos/output/local_pressure"))
 # +
 comm = MPI.COMM_WORLD
 t0 = time.perf_counter()
-run = OUT / "run"
-config = PackingConfig(n=N_SIDE, seed=SEED, n_omega=N_OMEGA)
-(snapshot,) = snapshots_at(config, [PHI], run, comm=comm, max_step=MAX_STEP, **ROBUST)
+run, snapshot = state_at(PHI, SOURCE, config=PackingConfig(n=N_SIDE, seed=SEED, n_omega=N_OMEGA),
+                    out=OUT / "run", comm=comm, max_step=MAX_STEP, **ROBUST)
 model = PackingModel.from_run(run, state=snapshot, comm=comm)
 t1 = time.perf_counter()
 analysis = analyse_state(model, EPS)
@@ -63,7 +67,7 @@ t2 = time.perf_counter()
 # +
 if comm.rank == 0:
     a = analysis
-    print(f"N = {a.n_particles}, NΩ = 1/{1 / N_OMEGA:.0f}, φ = {numbers['phi']:.4f}, "
+    print(f"N = {a.n_particles}, NΩ = {fraction_label(a.n_omega)}, φ = {numbers['phi']:.4f}, "
           f"Π = {numbers['pressure']:.4f} NkT, {numbers['n_facets']} facets "
           f"({numbers['n_fit']} between two junctions)")
     print(f"{'k':>3} {'species':>7} {'facets':>6} {'Π_k':>8} {'Π_k/Π':>7}")

@@ -30,6 +30,7 @@ N_SIDE = 2  # 4 particles per run
 SEEDS = (1,) if CI else (1, 2)
 N_OMEGAS = (1 / 20,) if CI else (1 / 20, 1 / 133)
 TARGET_PRESSURE = 2.0 if CI else 4.0
+MESH = {"surface_spacing": 0.1} if CI else {}  # CI: the coarse mesh (the default is h = 0.07)
 BIN_WIDTH = 0.5
 OUT = Path(os.environ.get("HYDROGEL_DEMO_OUT", "results/demo_shear_modulus"))
 # -
@@ -42,7 +43,7 @@ paths = []
 for n_omega in N_OMEGAS:
     for seed in SEEDS:
         path = OUT / f"nomega{1 / n_omega:.0f}_seed{seed}"
-        config = PackingConfig(n=N_SIDE, seed=seed, n_omega=n_omega)
+        config = PackingConfig(n=N_SIDE, seed=seed, n_omega=n_omega, **MESH)
         resume = comm.bcast((path / "run.json").exists(), root=0)
         compress(config, CompressionControl(target_pressure=TARGET_PRESSURE), path,
                  resume=resume, comm=comm, progress=False)

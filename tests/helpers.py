@@ -2,9 +2,15 @@
 solutions of the same problem may be when each is solved only to a residual tolerance."""
 
 import numpy as np
+import pytest
 import scipy.sparse as sp
 from mpi4py import MPI
 from scipy.sparse.linalg import eigsh
+
+# a test comparing partitions (or groups of ranks) with a serial run: on one rank both sides
+# are the same run, so it runs under mpiexec only (make test-parallel)
+needs_ranks = pytest.mark.skipif(MPI.COMM_WORLD.size < 2,
+                                 reason="compares a partition with a serial run: mpiexec only")
 
 
 def taylor_rates(eq, at, direction, hs) -> tuple[np.ndarray, np.ndarray]:

@@ -164,10 +164,10 @@ def test_a_step_into_another_particle_is_cut_before_contact(config):
 
 @pytest.fixture(scope="module", params=BARRIERS)
 def barrier_run(tmp_path_factory, request):
-    """A barrier compression to φ = 1.3 (files only: tests copy or read it), and its config."""
+    """A barrier compression to φ = 1.12 (files only: tests copy or read it), and its config."""
     config = dataclasses.replace(CONFIG, contact=request.param)
     out = tmp_path_factory.mktemp("barrier") / "run"
-    compress(config, CompressionControl(target_pressure=None, target_phi=1.3, shear_eps=None),
+    compress(config, CompressionControl(target_pressure=None, target_phi=1.12, shear_eps=None),
              out, comm=MPI.COMM_SELF, progress=False)
     return out, config
 
@@ -181,10 +181,9 @@ def test_compression_never_accepts_an_intersecting_state(barrier_run, tmp_path):
     run = tmp_path / "run"
     shutil.copytree(source, run)
     before = read_table(run / "compression.csv")
-    # resumed and extended: the rows already there stay, the new ones follow (on the plain
-    # barrier the extension passes a rearrangement with cut steps; further on, to φ = 1.4,
-    # a second one alone took as long as the rest of this module)
-    # (the run's last state may overshoot φ = 1.3 by a step: the target follows it)
+    # resumed and extended: the rows already there stay, the new ones follow (the run's last
+    # state may overshoot φ = 1.12 by a step: the target follows it; the fixture stops low
+    # because the steps past φ ≈ 1.15 cost 16-58 Newton iterations each on this packing)
     target = before[-1]["phi"] + 0.02
     rows = compress(config, CompressionControl(target_pressure=None, target_phi=target,
                                                shear_eps=None),

@@ -15,6 +15,7 @@ from helpers import (
     difference_bound,
     gathered,
     lowest_eigenvalue_without,
+    needs_ranks,
     remove_modes,
     rigid_modes,
     serial_hessian,
@@ -73,7 +74,8 @@ def test_four_particles_follow_monolith_at_phi_1_5(tmp_path):
 
 def _cli(out, *extra):
     return [sys.executable, "-m", "hydrogel_dolfinx.cli", "compress", "--n", "2", "--seed", "2",
-            "--n-omega", "1/20", "--target-phi", "1.35", "--out", str(out), "--quiet",
+            "--n-omega", "1/20", "--surface-spacing", "0.1", "--target-phi", "1.35",
+            "--out", str(out), "--quiet",
             "--no-progress", "--snapshots", "1.1,1.3", *extra]
 
 
@@ -139,6 +141,7 @@ def test_resume_after_kill_reproduces_uninterrupted_csv(tmp_path):
 
 
 @pytest.mark.parallel
+@needs_ranks
 def test_parallel_compression_equals_serial(tmp_path_factory):
     # a fixed step (min = max = step): the path cannot depend on iteration counts, which may
     # differ by round-off between partitions

@@ -1,5 +1,5 @@
-"""Every demo runs (in its short CI form), serially and under mpiexec, and the numbers it
-computes hold what the demo claims."""
+"""Every demo runs (in its short CI form) under mpiexec, and serially in the slow suite, and
+the numbers it computes hold what the demo claims."""
 
 import os
 import runpy
@@ -8,6 +8,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 from mpi4py import MPI
+
+from hydrogel_dolfinx.config import PackingConfig
+from hydrogel_dolfinx.protocols.compression import snapshots_at
 
 DEMOS = Path(__file__).resolve().parents[1] / "demos"
 
@@ -66,26 +69,57 @@ CHECKS = {"compress.py": _check_compress, "shear_modulus.py": _check_shear_modul
           "facet_angles.py": _check_facet_angles}
 
 
-def _run_demo(name: str, out: str, monkeypatch, ci: bool) -> dict:
+# the three analyses of a state share one 4-particle packing in their CI form (each demo
+# accepts a run folder); the serial CI runs in the slow suite compress their own
+STATE_DEMOS = ("local_pressure.py", "facet_slip.py", "facet_angles.py")
+SHARED = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1)  # the coarse mesh
+SHARED_PHIS = (1.5, 1.6, 1.9)  # the CI φ of local_pressure, facet_slip and facet_angles
+
+
+@pytest.fixture(scope="module")
+def shared_run(tmp_path_factory) -> str:
+    comm = MPI.COMM_WORLD
+    base = comm.bcast(str(tmp_path_factory.mktemp("shared")) if comm.rank == 0 else None)
+    run = Path(base) / "run"
+    # as the demos compress in CI mode: steps of at most 0.05 in ln L, cut further when hard
+    snapshots_at(SHARED, SHARED_PHIS, run, comm=comm, max_step=0.05, min_step=1e-5,
+                 saddle_retries=5)
+    return str(run)
+
+
+def _run_demo(name: str, out: str, monkeypatch, ci: bool, argv=()) -> dict:
     if ci:
         monkeypatch.setenv("CI", "1")
     else:
         monkeypatch.delenv("CI", raising=False)
     monkeypatch.setenv("HYDROGEL_DEMO_OUT", os.path.join(out, name))
-    monkeypatch.setattr("sys.argv", [name])
+    monkeypatch.setattr("sys.argv", [name, *argv])
     return runpy.run_path(str(DEMOS / name), run_name="__main__")
 
 
-@pytest.mark.parallel
-@pytest.mark.parametrize("name", list(CHECKS))
-def test_demo_runs(name, tmp_path_factory, monkeypatch):
+def _check_ci_form(name: str, tmp_path_factory, monkeypatch, argv=()) -> None:
     comm = MPI.COMM_WORLD
     out = comm.bcast(str(tmp_path_factory.mktemp("demo")) if comm.rank == 0 else None)
-    g = _run_demo(name, out, monkeypatch, ci=True)
+    g = _run_demo(name, out, monkeypatch, ci=True, argv=argv)
     comm.barrier()
     if comm.rank == 0:  # the demos report on rank 0
         CHECKS[name](g)
         assert any(p.suffix == ".png" for p in Path(out, name).rglob("*"))
+
+
+@pytest.mark.parallel
+@pytest.mark.skipif(MPI.COMM_WORLD.size < 2, reason="the default suite runs the demos under "
+                    "mpiexec (make test-parallel); serially in the slow suite")
+@pytest.mark.parametrize("name", list(CHECKS))
+def test_demo_runs_under_mpiexec(name, tmp_path_factory, monkeypatch, request):
+    argv = [request.getfixturevalue("shared_run")] if name in STATE_DEMOS else []
+    _check_ci_form(name, tmp_path_factory, monkeypatch, argv)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", list(CHECKS))
+def test_demo_runs_serially(name, tmp_path_factory, monkeypatch):
+    _check_ci_form(name, tmp_path_factory, monkeypatch)
 
 
 @pytest.mark.slow

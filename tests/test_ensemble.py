@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from helpers import needs_ranks
 
 from hydrogel_dolfinx.analysis.statistics import bin_by_pressure, tangent_states
 
@@ -41,6 +42,7 @@ def test_binned_table_round_trips_as_plain_numbers(tmp_path):
 
 
 @pytest.mark.parallel
+@needs_ranks
 def test_groups_of_ranks_give_the_rows_of_serial_runs(tmp_path_factory):
     # on 2 ranks: two groups of one rank, one member each; the rows must be those of the same
     # runs made serially, to the last digit (the same computation on a one-rank communicator)
@@ -61,19 +63,24 @@ def test_groups_of_ranks_give_the_rows_of_serial_runs(tmp_path_factory):
                    base / "groups")
     status = run_members(todo, control, comm, ranks_per_run=1)
     assert set(status.values()) == {"completed"} and len(status) == 2
+    # each rank makes one member's serial reference (the other members' on other ranks)
     checked = "ok"
-    if comm.rank == 0:
-        for m in todo:
-            ref = base / "serial" / m.path.name
+    for m in todo[comm.rank::comm.size]:
+        ref = base / "serial" / m.path.name
+        try:  # a failure must reach every rank, not leave the others waiting
             compress(dataclasses.replace(m.config), control, ref, comm=MPI.COMM_SELF,
                      progress=False, snapshots=(1.5, 1.73, 1.9, 2.1))
-            a, b = read_table(m.path / "compression.csv"), read_table(ref / "compression.csv")
-            same = len(a) == len(b) and all(
-                x[k] == y[k] or (x[k] != x[k] and y[k] != y[k])
-                for x, y in zip(a, b, strict=True) for k in x if not k.endswith("wall_s"))
-            if not same:
-                checked = f"{m.path.name}: rows differ from the serial run"
-    assert comm.bcast(checked, root=0) == "ok"
+        except Exception as err:
+            checked = f"{m.path.name}: serial run failed: {err}"
+            continue
+        a, b = read_table(m.path / "compression.csv"), read_table(ref / "compression.csv")
+        same = len(a) == len(b) and all(
+            x[k] == y[k] or (x[k] != x[k] and y[k] != y[k])
+            for x, y in zip(a, b, strict=True) for k in x if not k.endswith("wall_s"))
+        if not same:
+            checked = f"{m.path.name}: rows differ from the serial run"
+    outcomes = comm.allgather(checked)
+    assert set(outcomes) == {"ok"}, outcomes
     # an existing ensemble resumes: every member is at its target, nothing is redone
     again = run_members(todo, control, comm, ranks_per_run=1)
     assert set(again.values()) == {"completed"}

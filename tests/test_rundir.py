@@ -128,3 +128,14 @@ def test_a_damaged_checkpoint_names_the_file_and_what_can_be_recovered(run):
     rows = _run(run, resume=True, from_snapshot="phi_1.050")
     assert all(_same(a, b) for a, b in zip(table[: step + 1], rows[: step + 1], strict=True))
     assert rows[-1]["phi"] >= 1.1 and rows[step + 1]["step"] == step + 1
+
+
+def test_a_state_is_named_by_its_file_its_run_or_the_runs_snapshots_folder(tmp_path):
+    from hydrogel_dolfinx.protocols.compression import run_and_state
+
+    run = tmp_path / "run"
+    snapshot = run / "snapshots" / "phi_1.900.npz"
+    assert run_and_state(run, 1.9) == (run, snapshot)
+    assert run_and_state(run / "snapshots", 1.9) == (run, snapshot)
+    assert run_and_state(snapshot, 2.5) == (run, snapshot)  # a file: φ plays no part
+    assert run_and_state(run / "checkpoint.npz", 2.5) == (run, run / "checkpoint.npz")

@@ -52,6 +52,29 @@ def snapshot_name(phi: float) -> str:
     return f"phi_{phi:.3f}"
 
 
+def run_and_state(source, phi: float) -> tuple[Path, Path]:
+    """(run folder, state file) that ``source`` names: a state ``.npz`` (a snapshot or a
+    checkpoint) as it is, a run folder (or its ``snapshots`` folder) through its snapshot
+    at ``phi``."""
+    source = Path(source)
+    if source.suffix == ".npz":
+        return (source.parents[1] if source.parent.name == "snapshots" else source.parent,
+                source)
+    run = source.parent if source.name == "snapshots" else source
+    return run, run / "snapshots" / f"{snapshot_name(phi)}.npz"
+
+
+def state_at(phi: float, source=None, *, config: PackingConfig, out,
+             comm: MPI.Comm = MPI.COMM_WORLD, **control) -> tuple[Path, Path]:
+    """(run folder, state file) of the first state at or past ``phi``: the one ``source``
+    names (:func:`run_and_state`) if given, otherwise the snapshot of ``config``'s run in
+    ``out``, compressed there first if it is missing (:func:`snapshots_at`)."""
+    if source is not None:
+        return run_and_state(source, phi)
+    (state,) = snapshots_at(config, [phi], out, comm=comm, **control)
+    return Path(out), state
+
+
 def _validate_target(config: PackingConfig, control: CompressionControl) -> None:
     if control.target_phi is not None and not 0 < control.target_phi < config.j0:
         raise ParameterError(
