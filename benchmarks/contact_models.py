@@ -260,6 +260,7 @@ def _mesh_lines(groups: dict, n_omega: str, edges) -> list[str]:
 SKIN_FREE_LEVELS = ("smooth_0.03", "smooth_0.03_h0.05", "smooth_0.03_h0.035")  # h ↓
 SKIN_FREE_WIDTHS = ("smooth_0.03", "smooth_0.01")  # d̂ ↓, on the default mesh
 SKIN_FREE_EDGES = np.array([3.0, 5.0, 7.0, 10.0 + 1e-9])  # the smooth part of the branch
+SKIN_FREE_H = (0.07, 0.05, 0.035)  # the surface spacings of SKIN_FREE_LEVELS
 
 
 def _common(groups: dict, n_omega: str, variants) -> list[list[dict]]:
@@ -277,8 +278,18 @@ def _skin_free_estimates(groups: dict, n_omega: str) -> list[dict]:
     standard error, the h error left if the convergence were only first order, |d₂|/(r − 1)
     with d₂ the last difference and r = 0.05/0.035 (an assumed slowest rate: the observed
     orders scatter too much to be used), and the whole d̂ correction (nothing is known below
-    d̂ = 0.01)."""
-    h = np.array([0.07, 0.05, 0.035])
+    d̂ = 0.01).
+
+    Beside it, μ*₃ = μ(h = 0.035) × the factor μ(0.003)/μ(0.03) measured on that mesh itself,
+    at the fixed states of ``fixed_barrier.py --study small-dhat`` made on it
+    (:func:`fixed_barrier.dhat_factor`); its error bar adds the factor's standard error
+    too."""
+    import fixed_barrier
+
+    fixed = harness.read_data(fixed_barrier.NAME, required=False) or {}
+    fixed_factor, fixed_se, _ = fixed_barrier.dhat_factor(
+        fixed.get("small_dhat_states", {}), SKIN_FREE_H[-1])
+    h = np.array(SKIN_FREE_H)
     levels = [runsets.binned(rs, "mu_linear", SKIN_FREE_EDGES)
               for rs in _common(groups, n_omega, SKIN_FREE_LEVELS)]
     pairs = [_common(groups, w, SKIN_FREE_WIDTHS) for w in N_OMEGAS]
@@ -292,10 +303,14 @@ def _skin_free_estimates(groups: dict, n_omega: str) -> list[dict]:
         factor = m1 / m3 if n3 > 1 and n1 > 1 else np.nan
         star = mu[2] * factor
         h_err = abs(mu[1] - mu[2]) / (h[1] / h[2] - 1.0)
+        star3 = mu[2] * fixed_factor
         out.append({"lo": lo, "hi": min(hi, TARGET), "mu": mu, "se": se,
                     "order": harness.richardson(mu, h)[1] if np.isfinite(mu).all() else np.nan,
                     "factor": factor, "star": star,
-                    "err": np.sqrt(se[2] ** 2 + h_err ** 2 + (star - mu[2]) ** 2)})
+                    "err": np.sqrt(se[2] ** 2 + h_err ** 2 + (star - mu[2]) ** 2),
+                    "fixed_factor": (fixed_factor, fixed_se), "star3": star3,
+                    "err3": np.sqrt(se[2] ** 2 + h_err ** 2 + (star3 - mu[2]) ** 2
+                                    + (mu[2] * fixed_se) ** 2)})
     return out
 
 
@@ -307,7 +322,10 @@ def _skin_free_rows(groups: dict, n_omega: str) -> list[list]:
         rows.append([f"{e['lo']:g}–{e['hi']:g}", *cells,
                      f"{e['order']:.1f}" if np.isfinite(e["order"]) else "— (no monotone trend)",
                      f"{e['factor']:.4f}" if np.isfinite(e["factor"]) else "—",
-                     f"{e['star']:.3f} ± {e['err']:.3f}" if np.isfinite(e["star"]) else "—"])
+                     f"{e['star']:.3f} ± {e['err']:.3f}" if np.isfinite(e["star"]) else "—",
+                     "{:.4f} ± {:.4f}".format(*e["fixed_factor"])
+                     if np.isfinite(e["fixed_factor"][0]) else "—",
+                     f"{e['star3']:.3f} ± {e['err3']:.3f}" if np.isfinite(e["star3"]) else "—"])
     return rows
 
 
@@ -323,14 +341,21 @@ def _skin_free_lines(groups: dict) -> list[str]:
              "standard error (over states), the h error a first-order convergence would "
              "leave, |μ(0.05) − μ(0.035)|/(0.05/0.035 − 1), and the whole d̂ correction. "
              "Standard errors over the states of few runs understate the spread between "
-             "packings.", ""]
+             "packings. The last two columns take the d̂ factor from the finest mesh itself "
+             "instead: μ(d̂ = 0.003)/μ(d̂ = 0.03) of the fixed states made on h = 0.035 "
+             "(`fixed_barrier.md`, the d̂ steps on each source's own mesh; all Π together, "
+             "so one factor for every bin), the product of the two mean paired steps; the "
+             "error bar of μ*₃ adds that factor's standard error. Neither reaches d̂ → 0: "
+             "the step 0.01 → 0.003 has not begun to shrink.", ""]
     for n_omega in N_OMEGAS:
         if (SKIN_FREE_LEVELS[-1], n_omega) not in groups:
             continue
         lines += [f"NΩ = {n_omega}:", "",
                   *harness.table(["Π bin", "h = 0.07", "h = 0.05", "h = 0.035",
                                   "observed order in h", "d̂ factor",
-                                  "μ* (skin-free estimate)"],
+                                  "μ* (skin-free estimate)",
+                                  "d̂ factor to 0.003 on h = 0.035 (fixed states)",
+                                  "μ*₃ (with that factor)"],
                                  _skin_free_rows(groups, n_omega)), ""]
     figure = _skin_free_figure(groups, harness.output_dir(NAME) / "skin_free.png")
     return lines + [f"![μ(Π) as h → 0 and the skin-free estimate]({figure.name})", ""]

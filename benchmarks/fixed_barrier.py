@@ -205,13 +205,34 @@ def report(args) -> list[Path]:
                                  force=args.force)]
 
 
+def _ratios(states: dict, name: str, ref: str) -> np.ndarray:
+    """μ_name/μ_ref − 1 of each state tangent in both variants."""
+    return np.array([harness.num(s["variants"][name]["mu_linear"])
+                     / harness.num(s["variants"][ref]["mu_linear"]) - 1
+                     for s in states.values()
+                     if _tangent(s["variants"].get(name)) and _tangent(s["variants"].get(ref))])
+
+
 def _paired(states: dict, name: str, ref: str) -> str:
     """100 (μ_name/μ_ref − 1) over the states tangent in both, as mean ± s.e. (count)."""
-    return harness.mean_se([
-        100 * (harness.num(s["variants"][name]["mu_linear"])
-               / harness.num(s["variants"][ref]["mu_linear"]) - 1)
-        for s in states.values()
-        if _tangent(s["variants"].get(name)) and _tangent(s["variants"].get(ref))])
+    return harness.mean_se(100 * _ratios(states, name, ref))
+
+
+def dhat_factor(states: dict, h: float) -> tuple[float, float, int]:
+    """(factor, standard error, fewest states of a step): μ(d̂ = 0.003)/μ(d̂ = 0.03) of the
+    small-width states made on mesh ``h`` (only d̂ changes), the product of the mean paired
+    steps 0.03 → 0.01 → 0.003 (each over the states tangent in both; the errors added in
+    quadrature); nan where a step has fewer than two states."""
+    home = {k: st for k, st in states.items() if np.isclose(st.get("source_h", np.nan), h)}
+    factor, var, fewest = 1.0, 0.0, np.inf
+    for a, b in zip(SMALL_DHATS[:-1], SMALL_DHATS[1:], strict=True):
+        r = _ratios(home, f"smooth_d{b:g}_h{h:g}", f"smooth_d{a:g}_h{h:g}")
+        if r.size < 2:
+            return np.nan, np.nan, r.size
+        factor *= 1 + r.mean()
+        var += (r.std(ddof=1) / np.sqrt(r.size) / (1 + r.mean())) ** 2
+        fewest = min(fewest, r.size)
+    return factor, factor * np.sqrt(var), int(fewest)
 
 
 def _small_dhat_rows(states: dict) -> list[list]:
