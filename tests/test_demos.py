@@ -73,7 +73,7 @@ CHECKS = {"compress.py": _check_compress, "shear_modulus.py": _check_shear_modul
 # accepts a run folder); the serial CI runs in the slow suite compress their own
 STATE_DEMOS = ("local_pressure.py", "facet_slip.py", "facet_angles.py")
 SHARED = PackingConfig(n=2, seed=2, n_omega=1 / 20, surface_spacing=0.1)  # the coarse mesh
-SHARED_PHIS = (1.5, 1.6, 1.9)  # the CI φ of local_pressure, facet_slip and facet_angles
+SHARED_PHIS = (1.5, 1.6, 1.9)  # CI φ: facet_angles 1.5 and 1.9, local_pressure 1.6, facet_slip 1.9
 
 
 @pytest.fixture(scope="module")
