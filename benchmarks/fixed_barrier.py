@@ -218,12 +218,17 @@ def _paired(states: dict, name: str, ref: str) -> str:
     return harness.mean_se(100 * _ratios(states, name, ref))
 
 
+def _made_on(states: dict, h: float) -> dict:
+    """The states whose source compression ran on mesh ``h``."""
+    return {k: st for k, st in states.items() if np.isclose(st.get("source_h", np.nan), h)}
+
+
 def dhat_factor(states: dict, h: float) -> tuple[float, float, int]:
     """(factor, standard error, fewest states of a step): μ(d̂ = 0.003)/μ(d̂ = 0.03) of the
     small-width states made on mesh ``h`` (only d̂ changes), the product of the mean paired
     steps 0.03 → 0.01 → 0.003 (each over the states tangent in both; the errors added in
     quadrature); nan where a step has fewer than two states."""
-    home = {k: st for k, st in states.items() if np.isclose(st.get("source_h", np.nan), h)}
+    home = _made_on(states, h)
     factor, var, fewest = 1.0, 0.0, np.inf
     for a, b in zip(SMALL_DHATS[:-1], SMALL_DHATS[1:], strict=True):
         r = _ratios(home, f"smooth_d{b:g}_h{h:g}", f"smooth_d{a:g}_h{h:g}")
@@ -261,8 +266,7 @@ def _home_rows(states: dict) -> list[list]:
     """Per source mesh: the paired d̂ steps of its states on that mesh (all Π together)."""
     rows = []
     for h in SMALL_HS:
-        home = {k: st for k, st in states.items()
-                if np.isclose(st.get("source_h", np.nan), h)}
+        home = _made_on(states, h)
         if home:
             rows.append([f"{h:g}", str(len(home)), *(
                 _paired(home, f"smooth_d{b:g}_h{h:g}", f"smooth_d{a:g}_h{h:g}")

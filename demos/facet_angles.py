@@ -33,7 +33,7 @@ from hydrogel_dolfinx.config import PackingConfig
 from hydrogel_dolfinx.model import PackingModel
 from hydrogel_dolfinx.plots.curves import fraction_label
 from hydrogel_dolfinx.plots.maps import facet_angle_figure
-from hydrogel_dolfinx.protocols.compression import snapshot_name, snapshots_at
+from hydrogel_dolfinx.protocols.compression import run_and_state, snapshots_at
 
 CI = bool(os.environ.get("CI"))
 N_SIDE = 2 if CI else 4
@@ -61,8 +61,7 @@ if not runs:
         config = PackingConfig(n=N_SIDE, seed=SEED, n_omega=n_omega)
         snapshots_at(config, PHIS, run, comm=comm, max_step=MAX_STEP, **ROBUST)
         runs.append(run)
-states = [(run, phi, run / "snapshots" / f"{snapshot_name(phi)}.npz")
-          for run in runs for phi in PHIS]
+states = [(run, phi, run_and_state(run, phi)[1]) for run in runs for phi in PHIS]
 present = comm.bcast([s[2].exists() for s in states], root=0)
 missing = [s[2] for s, ok in zip(states, present, strict=True) if not ok]
 states = [s for s, ok in zip(states, present, strict=True) if ok]
