@@ -12,6 +12,9 @@ the same load):
 * **correction**: the inertia correction searched afresh at every Newton iteration (``--correction
   fresh``) against the last one carried, shrunk, into the next (``carried``), on the same run
   with node pairs and with the smooth barrier (d̂ = 0.03).
+* **cut search**: the energy line search of a step an item cut from the cut end
+  (``--cut-search backtrack``) against from the energy's minimum along it (``minimum``),
+  with node pairs and with the smooth barrier (d̂ = 0.03).
 * **budget**: 40 Newton iterations per solve phase against 100 (``--newton-iterations``), with
   node pairs, with the smooth barrier, and with node pairs and the carried correction. A solve
   that runs out of iterations rejects its step and the step is halved, so near jamming the
@@ -55,6 +58,11 @@ PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options
     "correction (smooth barrier)": (
         ("smooth_fresh", "package", [*SMOOTH, "--correction", "fresh"]),
         ("smooth_carried", "package", [*SMOOTH, "--correction", "carried"])),
+    "cut search": (("backtrack", "package", ["--cut-search", "backtrack"]),
+                   ("minimum", "package", ["--cut-search", "minimum"])),
+    "cut search (smooth barrier)": (
+        ("smooth_backtrack", "package", [*SMOOTH, "--cut-search", "backtrack"]),
+        ("smooth_minimum", "package", [*SMOOTH, "--cut-search", "minimum"])),
     "budget": (("budget_40", "package", ["--newton-iterations", "40"]),
                ("budget_100", "package", ["--newton-iterations", "100"])),
     "budget (smooth barrier)": (

@@ -38,6 +38,7 @@ BARRIER_MODELS = ("barrier", "smooth-barrier")  # the point–edge barriers (con
 POLISH_MODES = ("plain", "definite")  # solver.minimiser: the phase after the energy goes blind
 CORRECTION_MODES = ("fresh", "carried")  # solver.minimiser: the inertia correction's start
 ROUNDOFF_MODES = ("resolved", "plain")  # solver.minimiser: the energy and ‖∇E‖ at round-off
+CUT_SEARCH_MODES = ("backtrack", "minimum")  # solver.minimiser: a step an item cut
 DEFAULT_RANGE = 0.6  # R (dry units): the skin of the contact law, for every resolution
 MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is coarse
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
@@ -150,6 +151,10 @@ class PackingConfig:
         "is ~1e-9; ‖∇E‖ accepted at its measured round-off floor where atol is below it, up "
         "to 10 × atol) or plain (the total energy, atol alone: runs before this option)",
         kind="str", choices=ROUNDOFF_MODES)
+    cut_search: str = parameter(
+        "backtrack", "line search of a Newton step that a contact or the J > 1 domain cut: "
+        "backtrack (the energy line search from the cut end) or minimum (from the energy's "
+        "minimum along the cut step, golden section)", kind="str", choices=CUT_SEARCH_MODES)
     # core–shell particles: these particles get a concentric core of dry radius
     # core_radius × their own, made of NΩ = core_n_omega (same χ); the rest is the shell
     core_particles: tuple[int, ...] = parameter(
@@ -246,6 +251,9 @@ class PackingConfig:
         if self.correction not in CORRECTION_MODES:
             raise ParameterError("correction", "correction must be one of "
                                  f"{list(CORRECTION_MODES)}, got {self.correction!r}")
+        if self.cut_search not in CUT_SEARCH_MODES:
+            raise ParameterError("cut_search", "cut_search must be one of "
+                                 f"{list(CUT_SEARCH_MODES)}, got {self.cut_search!r}")
         if self.roundoff not in ROUNDOFF_MODES:
             raise ParameterError("roundoff", "roundoff must be one of "
                                  f"{list(ROUNDOFF_MODES)}, got {self.roundoff!r}")

@@ -95,7 +95,8 @@ class PackingModel:
         self.solver = Equilibrium(
             self.u, energy, items=[self.domain, self.contact], atol=config.atol,
             max_it=config.newton_iterations, polish=config.polish,
-            correction=config.correction, roundoff=config.roundoff)
+            correction=config.correction, roundoff=config.roundoff,
+            cut_search=config.cut_search)
         self.probe = StateProbe(self.u, n_omega, chi, j0, dx=dx, domain=self.domain)
         self.law = law
         self.solver.refresh()  # the items see the free-swollen state, not the dry mesh

@@ -280,3 +280,23 @@ def test_the_definite_polish_gets_a_stiff_barrier_past_jamming(tmp_path):
                     tmp_path / "run", comm=MPI.COMM_SELF, progress=False)
     assert len(rows) >= 2 and rows[-1]["pressure"] >= 1e-3
     assert all(r["negative_eigenvalues"] == 0 for r in rows)
+
+
+def test_the_minimum_along_cut_steps_reaches_the_same_squeezed_state():
+    # the squeeze's collision-free steps cut Newton steps; starting their line search from
+    # the energy's minimum along the cut step must end in a stable symmetric minimum too
+    # (squeezed_pair checks both). The polygonal facets can rest a little shifted along each
+    # other (another path, another of the nearly equal minima the mesh allows: 3e-4 Π here),
+    # so Π agrees to the mesh's own asymmetry bound of squeezed_pair, 5e-3 Π
+    config = PackingConfig(n=2, n_omega=1 / 20, surface_spacing=0.1, jitter=0.0,
+                           contact="smooth-barrier", barrier_width=0.05)
+    rows, cuts = {}, {}
+    for search in ("backtrack", "minimum"):
+        model, rows[search] = squeezed_pair(dataclasses.replace(config, cut_search=search),
+                                            gap=2 * config.barrier_width, steps=8, max_it=100)
+        cuts[search] = model.solver.cut_minima
+        model.close()
+    assert cuts["backtrack"] == 0 and cuts["minimum"] >= 1
+    assert rows["minimum"]["pressure"] == pytest.approx(rows["backtrack"]["pressure"], rel=5e-3)
+    with pytest.raises(ParameterError, match="cut_search"):
+        dataclasses.replace(config, cut_search="exact")

@@ -27,6 +27,10 @@ Jacobian ``H = ∇²E`` and these safeguards, which make it robust on packings:
   the energy of the step before (the contact's step limit halves the gap each time), no
   equilibrium is near, and the solve fails (``SolveResult.pinned``) instead of spending its
   budget there.
+* **The minimum along a cut step** (``cut_search="minimum"``; off by default). Where an item
+  cut the step, the energy phase first moves to the energy's minimum along the cut step
+  (:func:`~.linesearch.golden_minimum`, ``CUT_REDUCTIONS`` reductions) instead of letting
+  the backtracking start at the cut end, next to a collision.
 * **Energy line search, then polish.** Phase 1 backtracks on the energy change from the
   solve's start, integrated as one pointwise difference ``∫ W(F(u)) − W(F(u₀)) dX``: the
   energy itself (about 10⁵ NkT at 36 particles, mostly the mixing term of the swollen gel)
@@ -73,6 +77,7 @@ from hydrogel_dolfinx import jit
 from hydrogel_dolfinx.solver import linalg
 from hydrogel_dolfinx.solver.items import DomainError, EnergyItem, pattern_key, violations
 from hydrogel_dolfinx.solver.items import admissible as items_admissible
+from hydrogel_dolfinx.solver.linesearch import golden_minimum
 
 __all__ = ["Equilibrium", "SolveResult"]
 
@@ -86,6 +91,8 @@ if _NOT_FINITE is None:
 PINNED_ITERATIONS: int | None = None
 # the round-off floor of ‖∇E‖ is measured only, and applies only, below this multiple of atol
 FLOOR_WINDOW = 10.0
+# golden-section reductions of a cut step (cut_search="minimum"): its bracket to 0.056 of it
+CUT_REDUCTIONS = 6
 PINNED_CHANGE = 0.01
 PINNED_RATIO = 0.75
 
@@ -139,7 +146,7 @@ class Equilibrium:
                  atol: float = 1e-9, polish_atol: float = 1e-5, shift_factor: float = 1.0,
                  shift_reference: float = 1.0, max_it: int = 100, prefix: str = "hydrogel_",
                  polish: str = "plain", correction: str = "fresh", roundoff: str = "resolved",
-                 monitor=None):
+                 cut_search: str = "backtrack", monitor=None):
         if atol <= 0:
             raise ValueError(f"atol must be > 0, got {atol}")
         if polish not in ("plain", "definite"):
@@ -148,6 +155,10 @@ class Equilibrium:
             raise ValueError(f"correction must be 'fresh' or 'carried', got {correction!r}")
         if roundoff not in ("resolved", "plain"):
             raise ValueError(f"roundoff must be 'resolved' or 'plain', got {roundoff!r}")
+        if cut_search not in ("backtrack", "minimum"):
+            raise ValueError("cut_search must be 'backtrack' or 'minimum', got "
+                             f"{cut_search!r}")
+        self.cut_search = cut_search
         self.roundoff = roundoff
         self.polish = polish
         self.correction = correction
@@ -191,6 +202,7 @@ class Equilibrium:
         self._snes_of: dict[int, PETSc.SNES] = {}
         self.shifts: list[float] = []
         self.negative_curvature_seen = 0  # Jacobians that needed the inertia fix (phases 1, 3)
+        self.cut_minima = 0  # cut steps shortened to their energy minimum (cut_search)
         self._last_correction = 0.0
         self._linear_failed = False
         self._phase = 1
@@ -400,6 +412,29 @@ class Equilibrium:
         self._cut = alpha < 1.0
         if alpha < 1.0:
             y.scale(alpha)
+            if self.cut_search == "minimum" and self._phase == 1:
+                self._to_cut_minimum(x, y)
+
+    def _to_cut_minimum(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        """Shorten the cut step ``y`` to the energy's minimum along it (module docstring),
+        where that lies below the energy at ``x``; the line search then starts there."""
+        trial = x.copy()
+
+        def energy(t: float) -> float:
+            x.copy(trial)
+            trial.axpy(-t, y)
+            self._set_state(trial)
+            return self._search_energy()
+
+        try:
+            start = energy(0.0)
+            t, best = golden_minimum(energy, CUT_REDUCTIONS)
+        finally:
+            self._set_state(x)
+            trial.destroy()
+        if t < 1.0 and best < start:
+            y.scale(t)
+            self.cut_minima += 1
 
     def _phase1_converged(self, snes, it, norms):
         """Default absolute test, plus a hand-over to phase 2 once the energy of successive
