@@ -35,7 +35,6 @@ import time
 from pathlib import Path
 
 import harness
-import numpy as np
 
 NAME = "step_variants"
 # (source run under contact_models/runs, snapshot)
@@ -50,21 +49,6 @@ EXPAND = 4  # doublings at most
 VARIANTS = ("package", "convex correction", "expanded corrected steps",
             "line minimum of cut steps")
 SAME_STATE = 1e-6  # |Π/Π_package − 1| below which a step ended in the package's state
-
-
-def _energy_along(eq, x, y):
-    """E(x − t y) as a function of t (the solver's line-search energy; +inf outside the
-    model), and a restore of the state x."""
-    trial = x.copy()
-
-    def at(t: float) -> float:
-        x.copy(trial)
-        trial.axpy(-t, y)
-        eq._set_state(trial)
-        e = eq._search_energy()
-        return e if np.isfinite(e) else math.inf
-
-    return at, lambda: eq._set_state(x)
 
 
 def _convex(eq, kernel, counts):
@@ -102,10 +86,10 @@ def _expanded(eq, counts):
         precheck(x, y)
         if eq._phase != 1 or not corrected[0]:
             return
-        at, restore = _energy_along(eq, x, y)
+        at, done = eq.ray_energy(x, y)
         best, scale = at(1.0), 1.0
         for _ in range(EXPAND):
-            restore()
+            eq._set_state(x)  # the items' step limits are taken from x
             y.copy(eq._step.x.petsc_vec)
             eq._step.x.petsc_vec.scale(-2.0 * scale)
             eq._step.x.scatter_forward()
@@ -114,7 +98,7 @@ def _expanded(eq, counts):
             if allowed < 1.0 or not (e := at(2.0 * scale)) < best:
                 break
             best, scale = e, 2.0 * scale
-        restore()
+        done()
         if scale > 1.0:
             counts["changed"] += 1
             y.scale(scale)

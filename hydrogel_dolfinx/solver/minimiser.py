@@ -91,10 +91,10 @@ if _NOT_FINITE is None:
 PINNED_ITERATIONS: int | None = None
 # the round-off floor of ‖∇E‖ is measured only, and applies only, below this multiple of atol
 FLOOR_WINDOW = 10.0
-# golden-section reductions of a cut step (cut_search="minimum"): its bracket to 0.056 of it
-CUT_REDUCTIONS = 6
 PINNED_CHANGE = 0.01
 PINNED_RATIO = 0.75
+# golden-section reductions of a cut step (cut_search="minimum"): its bracket to 0.056 of it
+CUT_REDUCTIONS = 6
 
 
 @dataclass
@@ -415,9 +415,10 @@ class Equilibrium:
             if self.cut_search == "minimum" and self._phase == 1:
                 self._to_cut_minimum(x, y)
 
-    def _to_cut_minimum(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
-        """Shorten the cut step ``y`` to the energy's minimum along it (module docstring),
-        where that lies below the energy at ``x``; the line search then starts there."""
+    def ray_energy(self, x: PETSc.Vec, y: PETSc.Vec):
+        """``(energy, done)``: ``energy(t)`` is the line search's objective at ``x − t y``
+        (+inf outside the model; it leaves ``u`` there); ``done()`` restores ``u`` to ``x``
+        and frees the work vector."""
         trial = x.copy()
 
         def energy(t: float) -> float:
@@ -426,12 +427,21 @@ class Equilibrium:
             self._set_state(trial)
             return self._search_energy()
 
+        def done() -> None:
+            self._set_state(x)
+            trial.destroy()
+
+        return energy, done
+
+    def _to_cut_minimum(self, x: PETSc.Vec, y: PETSc.Vec) -> None:
+        """Shorten the cut step ``y`` to the energy's minimum along it (module docstring),
+        where that lies below the energy at ``x``; the line search then starts there."""
+        energy, done = self.ray_energy(x, y)
         try:
             start = energy(0.0)
             t, best = golden_minimum(energy, CUT_REDUCTIONS)
         finally:
-            self._set_state(x)
-            trial.destroy()
+            done()
         if t < 1.0 and best < start:
             y.scale(t)
             self.cut_minima += 1
