@@ -86,7 +86,7 @@ BENCHMARKS = (
     Benchmark("roundoff", "Round-off in the solver: plain against resolved", ("roundoff.md",)),
     Benchmark("newton_trace", "Where a compression step's Newton iterations go",
               ("newton_trace.md",), ("newton_trace.png",)),
-    Benchmark("step_variants", "Three changes to the Newton step at low pressure",
+    Benchmark("step_variants", "Four changes to the Newton step at low pressure",
               ("step_variants.md",)),
     Benchmark("rerun", "Campaign runs redone on another CPU and ipctk build", ("rerun.md",)),
     Benchmark("mu_certificate", "Which states need μ's strain step", ("mu_certificate.md",),
