@@ -1,16 +1,18 @@
 """Where the wall time of a compression goes: one run, every part timed.
 
-A 36-particle packing (NΩ = 1/133, seed 1, default mesh) is compressed from jamming to a
-target Π with μ at every state. Named timers wrap the package's own functions (nothing in
-the package is changed): UFL assembly of the residual and the Hessian, the contact item
-(update, energy, gradient, Hessian), the LDLᵀ factorisation split by PETSc's own log into
+A packing of 36 particles (``--n 6``; NΩ = 1/133, seed 1, default mesh) is compressed from
+jamming to a target Π with μ at every state. Named timers wrap the package's own functions
+(nothing in the package is changed): UFL assembly of the residual and the Hessian, the
+contact item (node pairs, or the barrier with ``--contact``: update, energy, gradient,
+Hessian), the LDLᵀ factorisation split by PETSc's own log into
 the symbolic analysis and the numeric factorisation, the triangular solves, the energies of
-the line search, the inertia checks, μ (both routes), measurements and files. What no timer
+the line search, the contact's step limit (a row of its own since 2026-12-25; before, inside
+"step limits"), the inertia checks, μ (both routes), measurements and files. What no timer
 covers is Python and PETSc overhead between them. Timers nest (the contact's energy runs
 inside a line-search energy): the table gives each part's own time, its children's removed.
 
     python benchmarks/profile.py [--n 6] [--target-pressure 2] [--newton-iterations K]
-                                 [--variant NAME]
+                                 [--contact MODEL] [--variant NAME]
     mpiexec -n 2 python benchmarks/profile.py --variant NAME --compare-with SERIAL_NAME
     python benchmarks/profile.py --report-only
 
@@ -37,6 +39,8 @@ from pathlib import Path
 
 import harness
 
+from hydrogel_dolfinx.config import CONTACT_MODELS
+
 NAME = "profile"
 PARTS = [  # (label, module, qualified attribute)
     ("residual assembly", "hydrogel_dolfinx.solver.minimiser", "Equilibrium.assemble_residual"),
@@ -45,12 +49,13 @@ PARTS = [  # (label, module, qualified attribute)
     ("step limits (max_step)", "hydrogel_dolfinx.solver.minimiser", "Equilibrium._precheck"),
     ("factorisation (MUMPS)", "hydrogel_dolfinx.solver.linalg", "DirectSolver.factorise"),
     ("definite shift search", "hydrogel_dolfinx.solver.linalg", "definite_shift"),
-    ("contact: update", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.update"),
-    ("contact: energy", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.energy"),
-    ("contact: gradient", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.add_residual"),
-    ("contact: Hessian", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.add_jacobian"),
-    ("contact: pattern", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.insert_sparsity"),
-    ("contact: admissible", "hydrogel_dolfinx.contact.node_pair_item", "ContactItem.admissible"),
+    *((f"contact: {part}", module, f"{item}.{method}")
+      for module, item in (("hydrogel_dolfinx.contact.node_pair_item", "ContactItem"),
+                           ("hydrogel_dolfinx.contact.barrier_item", "BarrierItem"))
+      for part, method in (("update", "update"), ("energy", "energy"),
+                           ("gradient", "add_residual"), ("Hessian", "add_jacobian"),
+                           ("pattern", "insert_sparsity"), ("admissible", "admissible"),
+                           ("step limit", "max_step"))),
     ("domain J > 1", "hydrogel_dolfinx.solver.domain", "JacobianDomain.admissible"),
     ("inertia checks", "hydrogel_dolfinx.model", "PackingModel.negative_eigenvalues"),
     ("saddle escapes", "hydrogel_dolfinx.protocols.relaxation", "escape_saddle"),
@@ -61,6 +66,7 @@ PARTS = [  # (label, module, qualified attribute)
     ("rigid-disk stage", "hydrogel_dolfinx.protocols.compression", "jam_disks"),
 ]
 ONCE = "rigid-disk stage"
+LABELS = list(dict.fromkeys(label for label, _, _ in PARTS))  # a part may wrap several items
 
 
 class Timers:
@@ -151,7 +157,7 @@ def run(args) -> None:
         raise harness.HarnessError(f"{out} exists: a profile covers a whole run; remove it or "
                                    "name another --variant")
     budget = {"newton_iterations": args.newton_iterations} if args.newton_iterations else {}
-    config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133, **budget)
+    config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133, contact=args.contact, **budget)
     t0 = time.perf_counter()
     rows = compress(config, CompressionControl(target_pressure=args.target_pressure),
                     out, comm=comm, progress=False)
@@ -163,6 +169,7 @@ def run(args) -> None:
     slowest = {label: max(r["own"].get(label, 0.0) for r in ranks) for label in timers.own}
     data["variants"][args.variant] = {
         "n": args.n, "target_pressure": args.target_pressure, "wall_s": wall,
+        "contact": args.contact,
         "states": len(rows), "newton_iterations": int(sum(r["snes_iterations"] for r in rows)),
         "ranks": comm.size, "compare_with": args.compare_with or None,
         "newton_budget": config.newton_iterations, "solves": dict(counts),
@@ -188,7 +195,7 @@ def _per_iteration(v: dict) -> dict:
     """Own time per Newton iteration of every part (the slowest rank's), and the rest; the
     rigid-disk stage, done once before any Newton iteration, is left out."""
     its = _iterations(v)[0]
-    out = {label: v["own"].get(label, 0.0) / its for label, _, _ in PARTS if label != ONCE}
+    out = {label: v["own"].get(label, 0.0) / its for label in LABELS if label != ONCE}
     out["not covered (Python, PETSc glue)"] = (v["wall_s"] - sum(v["own"].values())) / its
     return out
 
@@ -225,8 +232,9 @@ def report(args) -> list[Path]:
     if MPI.COMM_WORLD.rank != 0:
         return []
     data = harness.read_data(NAME)
-    lines = ["One compression per variant (N = 36, NΩ = 1/133, seed 1, default mesh, jamming "
-             "→ Π target, μ at every state); own time of each part, children removed.", ""]
+    lines = ["One compression per variant (N = 36 unless named, NΩ = 1/133, seed 1, default "
+             "mesh, jamming → Π target, μ at every state); own time of each part, children "
+             "removed.", ""]
     for name, v in data["variants"].items():
         wall = v["wall_s"]
         its, counted = _iterations(v)
@@ -235,10 +243,11 @@ def report(args) -> list[Path]:
         on = (f"{ranks} ranks (slowest rank per part), " if ranks > 1 else "") + \
             harness.machine_line(v["machine"])
         lines += [f"### {name}: {v['states']} states, {v['newton_iterations']} Newton "
-                  f"iterations, {wall:.0f} s", "", f"Target Π = {v['target_pressure']:g}; "
-                  f"{on}.", ""]
+                  f"iterations, {wall:.0f} s", "", f"N = {v['n'] ** 2}; target Π = "
+                  f"{v['target_pressure']:g}; contact {v.get('contact', 'node-pair')}; {on}.",
+                  ""]
         rows = []
-        for label, _, _ in PARTS:
+        for label in LABELS:
             own = v["own"].get(label, 0.0)
             rows.append([label, f"{own:.1f}", f"{100 * own / wall:.1f} %",
                          v["calls"].get(label, 0)])
@@ -274,6 +283,8 @@ def options(parser) -> None:
     parser.add_argument("--newton-iterations", type=int, default=0,
                         help="Newton iterations per solve phase (default: the package's)")
     parser.add_argument("--variant", default="engine")
+    parser.add_argument("--contact", default="node-pair", choices=CONTACT_MODELS,
+                        help="contact model, with its defaults (d̂ = 0.03 for the barriers)")
     parser.add_argument("--compare-with", default="",
                         help="a one-rank variant of the same engine to set this one beside")
 

@@ -69,6 +69,26 @@ def test_a_vertex_sliding_over_a_flat_surface_feels_no_friction(gap):
     assert max(plain) > 1.3 * min(plain)
 
 
+def test_terms_of_a_pair_do_not_depend_on_the_others():
+    """The derivatives are evaluated for the active pairs only: each pair's terms must be
+    those it has alone, bit for bit, and an inactive pair's exactly zero."""
+    nodes, delta = flat_chain(12, 0.1, 0.3, 3)
+    a, b = nodes[:-1], nodes[1:]
+    rng = np.random.default_rng(5)
+    v = np.c_[rng.uniform(0.0, 1.1, a.shape[0]), rng.uniform(-0.02, 1.5 * DHAT, a.shape[0])]
+    sign = np.ones(len(a))
+    terms = line_partition_terms(v, a, b, sign, delta[:-1], delta[1:], DHAT, 2)
+    d, omega = terms[:2]
+    active = (omega > 0) & (d > 0) & (d < DHAT)
+    assert 0 < active.sum() < active.size  # both kinds are tested
+    for p in range(a.shape[0]):
+        alone = line_partition_terms(v[p:p + 1], a[p:p + 1], b[p:p + 1], sign[p:p + 1],
+                                     delta[p:p + 1], delta[p + 1:p + 2], DHAT, 2)
+        for full, single in zip(terms, alone, strict=True):
+            assert np.array_equal(full[p], single[0])
+    assert not np.any(terms[3][~active]) and not np.any(terms[4][~active])
+
+
 def test_free_circle_has_zero_energy():
     n = 48
     rng = np.random.default_rng(5)

@@ -133,6 +133,28 @@ def line_partition_terms(v, a, b, sign, delta_a, delta_b, dhat, order: int = 2):
     out = [d, omega, f]
     if order < 1:
         return tuple(out)
+    # f vanishes on a neighbourhood of every pair that is not on (d ≥ dhat, or outside the
+    # ramps), and so do its derivatives: they are computed for the active pairs only (about
+    # half the candidates near jamming), row by row as for all, and are zero elsewhere
+    on_ = np.flatnonzero(on)
+    grad, hess = _derivatives(r[on_], e[on_], L[on_], c[on_], q[on_], sign[on_],
+                              tuple(t[on_] for t in A), tuple(t[on_] for t in B),
+                              tuple(t[on_] for t in bd), delta_a[on_], delta_b[on_], order)
+    out.append(np.zeros((P, 6)))
+    out[3][on_] = grad
+    if order < 2:
+        return tuple(out)
+    out.append(np.zeros((P, 6, 6)))
+    out[4][on_] = hess
+    return tuple(out)
+
+
+def _derivatives(r, e, L, c, q, sign, A, B, bd, delta_a, delta_b, order):
+    """Gradient (P, 6) and, for ``order >= 2``, Hessian (P, 6, 6) of ``f`` for active pairs
+    (:func:`line_partition_terms`; ``A, B, bd``: the ramps' and the barrier's value and two
+    derivatives per pair)."""
+    P = r.shape[0]
+    omega = A[0] * B[0]
     z = np.zeros(P)
     # first and second derivatives of c, q, L in (rx, ry, ex, ey)
     gc = np.stack([e[:, 1], -e[:, 0], -r[:, 1], r[:, 0]], 1)
@@ -153,13 +175,11 @@ def line_partition_terms(v, a, b, sign, delta_a, delta_b, dhat, order: int = 2):
     # f = A(s/da) B(s'/db) b(d): derivatives in (s, s', d)
     a1, a2 = A[1] / delta_a, A[2] / delta_a**2
     b1, b2 = B[1] / delta_b, B[2] / delta_b**2
-    F = np.where(on[:, None], np.stack([a1 * B[0] * bd[0], A[0] * b1 * bd[0],
-                                        omega * bd[1]], 1), 0.0)
+    F = np.stack([a1 * B[0] * bd[0], A[0] * b1 * bd[0], omega * bd[1]], 1)
     J = np.stack([gs, gs2, gd], 1)  # (P, 3, 4)
     grad = np.einsum("pk,pki->pi", F, J) @ _M
-    out.append(grad)
     if order < 2:
-        return tuple(out)
+        return grad, None
     HF = np.empty((P, 3, 3))
     HF[:, 0, 0] = a2 * B[0] * bd[0]
     HF[:, 1, 1] = A[0] * b2 * bd[0]
@@ -167,11 +187,9 @@ def line_partition_terms(v, a, b, sign, delta_a, delta_b, dhat, order: int = 2):
     HF[:, 0, 1] = HF[:, 1, 0] = a1 * b1 * bd[0]
     HF[:, 0, 2] = HF[:, 2, 0] = a1 * B[0] * bd[1]
     HF[:, 1, 2] = HF[:, 2, 1] = A[0] * b1 * bd[1]
-    HF[~on] = 0.0
     H = (np.einsum("pki,pkl,plj->pij", J, HF, J)
          + F[:, 0, None, None] * hs + F[:, 1, None, None] * hs2 + F[:, 2, None, None] * hd)
-    out.append(np.einsum("ki,pkl,lj->pij", _M, H, _M))
-    return tuple(out)
+    return grad, np.einsum("ki,pkl,lj->pij", _M, H, _M)
 
 
 def project_psd(blocks: NDArray[np.float64]) -> NDArray[np.float64]:
@@ -258,9 +276,11 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
 
     def _collision_gradient(self) -> NDArray[np.float64]:
         self._check()
-        g = self._scale()[:, None] * self._pair_terms(1)[3]
+        active = np.flatnonzero(self._active())  # the other pairs' gradients are zero
+        g = self._scale()[active, None] * self._pair_terms(1)[3][active]
         nc = self._map.size
-        return np.bincount(self._collision_dofs().ravel(), g.ravel(), 2 * nc).reshape(-1, 2)
+        return np.bincount(self._collision_dofs()[active].ravel(), g.ravel(),
+                           2 * nc).reshape(-1, 2)
 
     def hessian(self, project: bool = False) -> sp.csr_matrix:
         """The exact Hessian; ``project``: each pair's 6×6 block projected to positive
@@ -274,6 +294,8 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         orig = 2 * self._map[dofs // 2] + dofs % 2
         rows = np.repeat(orig, 6, axis=1).ravel()
         cols = np.tile(orig, (1, 6)).ravel()
+        # every candidate's block, zeros too: scipy sums duplicate entries in an order that
+        # depends on them (an unstable sort), and runs are to repeat bit for bit
         return sp.csr_matrix((h.ravel(), (rows, cols)), shape=(2 * self.n, 2 * self.n))
 
     def _active(self):
