@@ -130,7 +130,7 @@ def _lagged(eq, counts):
     curvature, or the phase is the plain polish."""
     from petsc4py import PETSc
 
-    from hydrogel_dolfinx.solver import linalg
+    from hydrogel_dolfinx.solver.items import pattern_key
 
     jacobian, make_snes = eq._jacobian, eq._snes
     state = {"lag": False, "definite": False, "y": None}
@@ -174,12 +174,10 @@ def _lagged(eq, counts):
         eq._set_state(x)
         # the factor must be of A: a new pattern makes a new matrix, and a new phase's SNES
         # resets the operators of the KSP it was given
-        if (eq._phase != 2 and state["definite"] and not pattern_changed()
+        if (eq._phase != 2 and state["definite"] and pattern_key(eq.items) == eq._pattern
                 and eq.linear.ksp.getPC().getOperators()[0].handle == A.handle):
             eq.assemble_hessian(A)
-            fnorm = snes.getFunctionNorm()
-            shift = max(eq.shift_factor * fnorm * min(1.0, fnorm / eq.shift_reference),
-                        linalg.ZERO_MODE_SHIFT)
+            shift = eq.proximal_shift(snes.getFunctionNorm())
             eq.add_mass_shift(A, shift)
             F = snes.getFunction()[0]
             y = state["y"] = F.duplicate() if state["y"] is None else state["y"]
@@ -210,11 +208,6 @@ def _lagged(eq, counts):
             counts["fallbacks"] += 1
         jacobian(snes, x, A, P)
         state["definite"] = eq._phase != 2 and not eq._linear_failed
-
-    def pattern_changed():
-        from hydrogel_dolfinx.solver.items import pattern_key
-
-        return pattern_key(eq.items) != eq._pattern
 
     eq._jacobian = wrapped
     eq._snes = snes_of

@@ -346,6 +346,14 @@ class Equilibrium:
         """A ← A + shift · M (M the lumped mass)."""
         linalg.add_scaled_diagonal(A, self.mass, shift, self._shift_work)
 
+    def proximal_shift(self, fnorm: float) -> float:
+        """The proximal shift λ of the Newton system at ‖∇E‖ = ``fnorm`` (module
+        docstring)."""
+        shift = self.shift_factor * fnorm * min(1.0, fnorm / self.shift_reference)
+        # the floor lifts the numerically zero rigid modes (rattlers, global translation),
+        # so that round-off in them is not taken for negative curvature
+        return max(shift, linalg.ZERO_MODE_SHIFT)
+
     # -- SNES callbacks -----------------------------------------------------------------------
     def _objective(self, snes, x) -> float:
         self._set_state(x)
@@ -364,11 +372,7 @@ class Equilibrium:
             A = self._matrix()
             snes.setJacobian(self._jacobian, A, A)
         self.assemble_hessian(A)
-        fnorm = snes.getFunctionNorm()
-        shift = self.shift_factor * fnorm * min(1.0, fnorm / self.shift_reference)
-        # the floor lifts the numerically zero rigid modes (rattlers, global translation),
-        # so that round-off in them is not taken for negative curvature
-        shift = max(shift, linalg.ZERO_MODE_SHIFT)
+        shift = self.proximal_shift(snes.getFunctionNorm())
         carried = self.correction == "carried" and self._phase != 2
         # the last correction, shrunk, tried first (module docstring)
         kept = self._last_correction / np.sqrt(10.0) if carried else 0.0
