@@ -113,6 +113,25 @@ def test_barrier_energy_and_forces_independent_of_partition(config):
     assert g_par == pytest.approx(g_ser, rel=1e-10)
 
 
+def test_hessian_after_new_candidates_is_that_of_a_fresh_model(config):
+    """The Hessian's layout is kept while the candidates are (the smooth kernel's); after they
+    change, the matrix is the one a model built at that state assembles, bit for bit."""
+    model = PackingModel(config, MPI.COMM_SELF)
+    _squeezed(model, 0.5 * config.barrier_width)
+    model.solver.assemble_hessian()  # lays out the Hessian of these candidates
+    rng = np.random.default_rng(3)
+    u = model.u.x.array + 0.02 * config.barrier_width * rng.standard_normal(model.u.x.array.size)
+    pattern = model.contact.kernel.hessian_pattern()
+    model.set_state(u, model.box)
+    model.contact.rebuild_candidates()
+    assert pattern is None or model.contact.kernel.hessian_pattern() != pattern
+    fresh = PackingModel(config, MPI.COMM_SELF)
+    fresh.set_state(u, model.box)
+    fresh.contact.rebuild_candidates()
+    kept, new = (m.solver.assemble_hessian().getValuesCSR() for m in (model, fresh))
+    assert all(np.array_equal(a, b) for a, b in zip(kept, new, strict=True))
+
+
 @pytest.mark.parametrize("contact", BARRIERS)
 def test_two_particle_squeeze_is_symmetric(contact):
     """Two equal disks at (L/4, L/4), (3L/4, 3L/4) of a square cell: a square lattice turned by

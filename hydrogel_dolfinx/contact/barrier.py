@@ -443,7 +443,11 @@ class PeriodicBarrier:
         box = validate_box(box)
         if self._ref is None:
             return True
-        dy = self._collision_positions(x + self._lattice * box, box) - self._yc_ref
+        return self._moved(self._collision_positions(x + self._lattice * box, box))
+
+    def _moved(self, yc: NDArray[np.float64]) -> bool:
+        """Has a collision vertex at ``yc`` moved by more than ``skin/2`` since the build?"""
+        dy = yc - self._yc_ref
         return bool(np.einsum("ij,ij->i", dy, dy).max(initial=0.0) > 0.25 * self.skin**2)
 
     def _rebuild(self, x: NDArray[np.float64], box: NDArray[np.float64]) -> None:
@@ -471,6 +475,7 @@ class PeriodicBarrier:
         keep = keep[np.lexsort((ids[keep, 0], ids[keep, 1]))]
         cand.ev_candidates = [ev[i] for i in keep]
         self._cand, self._ce, self._cv = cand, ids[keep, 0], ids[keep, 1]
+        self._pair_edge = self._cedges[self._ce]  # (P, 2) collision vertices of each edge
         self._ref, self._box = x.copy(), box.copy()
         self._pairs = self._coupling()
         self.rebuilds += 1
@@ -492,11 +497,13 @@ class PeriodicBarrier:
         return np.asarray(gc).reshape(-1, 2)
 
     def _coupling(self) -> NDArray[np.int64]:
-        a, b = self._map[self._cedges[self._ce]].T
+        a, b = self._map[self._pair_edge].T
         v = self._cv
         pairs = np.sort(np.concatenate([np.c_[v, a], np.c_[v, b], np.c_[a, b]]), axis=1)
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-        return np.unique(pairs, axis=0).reshape(-1, 2)
+        # unique rows, sorted, through one integer key (np.unique(axis=0) sorts 10× slower)
+        key = np.unique(pairs[:, 0] * self.n + pairs[:, 1])
+        return np.c_[key // self.n, key % self.n].reshape(-1, 2)
 
     def update(self, x: ArrayLike, box: ArrayLike, rebuild: bool = False) -> None:
         """Set the current unwrapped positions ``x`` (n, 2) and cell ``box``; rebuild the ghosts
@@ -504,14 +511,20 @@ class PeriodicBarrier:
         at ``x``."""
         x = _as_points(x, self.n, "x")
         box = validate_box(box)
-        if rebuild or self.needs_rebuild(x, box):
+        yc = None if self._ref is None else self._collision_positions(x + self._lattice * box,
+                                                                      box)
+        if rebuild or yc is None or self._moved(yc):
             self._rebuild(x, box)
+            yc = self._collision_positions(x + self._lattice * box, box)
         self._x = x.copy()
-        self._yc = self._collision_positions(x + self._lattice * box, box)
+        self._yc = yc
         self._built = None  # the collision set, made when a derivative needs it
-        cedge = self._cedges[self._ce]
-        yc = self._yc
-        self._dist = point_edge_distance(yc[self._cv], yc[cedge[:, 0]], yc[cedge[:, 1]])
+        self._dist = self._distances()
+
+    def _distances(self) -> NDArray[np.float64]:
+        """Each candidate pair's distance at the current :attr:`_yc`."""
+        yc, edge = self._yc, self._pair_edge
+        return point_edge_distance(yc[self._cv], yc[edge[:, 0]], yc[edge[:, 1]])
 
     def _check(self) -> None:
         if self._x is None:
@@ -554,6 +567,11 @@ class PeriodicBarrier:
         rows = 2 * self._map[hc.row // 2] + hc.row % 2
         cols = 2 * self._map[hc.col // 2] + hc.col % 2
         return sp.csr_matrix((hc.data, (rows, cols)), shape=(2 * self.n, 2 * self.n))
+
+    def hessian_pattern(self) -> int | None:
+        """A token that stays the same while :meth:`hessian`'s CSR pattern does (None: it
+        follows the collision set, rebuilt at every update)."""
+        return None
 
     def virial(self) -> NDArray[np.float64]:
         """``sum_c y_c (x) dE/dy_c`` over the collision vertices (images at their own

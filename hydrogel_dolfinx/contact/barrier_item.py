@@ -80,7 +80,9 @@ class BarrierItem:
         self.kernel.update(self.x, self.box)
         self._pairs = self.kernel.coupling_pairs()
         self.pattern_version = 0
+        self._scatter = None  # (the kernel's Hessian pattern, its HessianScatter)
         self._violation: str | None = None
+        self._checked = False  # _violation is that of the current state
 
     # -- state -------------------------------------------------------------------------------
     @property
@@ -105,6 +107,7 @@ class BarrierItem:
         self._refresh(rebuild=True)
 
     def _refresh(self, rebuild: bool = False) -> None:
+        self._checked = False
         before = self.kernel.rebuilds
         self.kernel.update(self.x, self.box, rebuild=rebuild)
         if self.kernel.rebuilds != before:
@@ -116,7 +119,9 @@ class BarrierItem:
     def admissible(self) -> bool:
         """False if any two surface edges cross, or the kernel's law has another reason
         (same answer on every rank)."""
-        self._violation = self.kernel.inadmissible()
+        if not self._checked:  # once per state: the line search asks again at its points
+            self._violation = self.kernel.inadmissible()
+            self._checked = True
         return self._violation is None
 
     def violation(self) -> str:
@@ -130,11 +135,15 @@ class BarrierItem:
         self.surface.add_gradient(b, self.kernel.gradient())
 
     def add_jacobian(self, A: PETSc.Mat) -> None:
-        H = self.kernel.hessian().tocoo()
-        g = self.surface.global_blocks
-        rows = 2 * g[H.row // 2] + H.row % 2
-        cols = 2 * g[H.col // 2] + H.col % 2
-        self.surface.add_hessian(A, rows.astype(np.int64), cols.astype(np.int64), H.data)
+        H = self.kernel.hessian()
+        key = self.kernel.hessian_pattern()
+        if key is None or self._scatter is None or self._scatter[0] != key:
+            coo = H.tocoo()  # the CSR's entries in their order
+            g = self.surface.global_blocks
+            rows = 2 * g[coo.row // 2] + coo.row % 2
+            cols = 2 * g[coo.col // 2] + coo.col % 2
+            self._scatter = (key, self.surface.hessian_scatter(rows, cols))
+        self._scatter[1].add(A, H.data)
 
     def insert_sparsity(self, pattern) -> None:
         self.surface.insert_pairs(pattern, self._pairs)

@@ -71,6 +71,7 @@ import scipy.sparse as sp
 from numpy.typing import NDArray
 
 from hydrogel_dolfinx.contact.barrier import PeriodicBarrier, barrier
+from hydrogel_dolfinx.contact.sparse_sum import CsrSum
 
 __all__ = ["RAMP", "SmoothPeriodicBarrier", "first_root", "line_partition_terms", "project_psd",
            "ramp"]
@@ -242,10 +243,22 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         self.sign = _orientation(self.rest, self.edges, self._ring_of)
         return float(np.hypot(self.law.dhat, self.delta.max()))
 
-    def update(self, x, box, rebuild: bool = False) -> None:
-        super().update(x, box, rebuild)
+    def _rebuild(self, x, box) -> None:
+        super()._rebuild(x, box)
+        self._sum: tuple[int, CsrSum] | None = None  # the Hessian's pattern, when first needed
+        # what the pair terms and checks take from the candidates, fixed until the next build
+        ends = self._map[self._pair_edge]
+        self._pair_sign = self.sign[self._origin[self._ce]]
+        self._pair_ramps = (self.delta[ends[:, 0]], self.delta[ends[:, 1]])
+        edge_owner = self.owner[self.edges[self._origin[self._ce], 0]]
+        self._pair_other = (self.owner[self._cv] != edge_owner) | (self._ce >= self.edges.shape[0])
+        self._pair_depth = np.maximum(*self._pair_ramps)
+        ends = self._map[self._cedges]
+        self._edge_ramps = self.delta[ends[:, 0]] + self.delta[ends[:, 1]]
+
+    def _distances(self):
         self._terms = {}
-        self._dist = self._pair_terms(0)[0]
+        return self._pair_terms(0)[0]
 
     def _pair_terms(self, order: int):
         """The per-pair terms up to ``order`` at the current state (a higher order made
@@ -254,11 +267,10 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
             if have in self._terms:
                 return self._terms[have]
         if order not in self._terms:
-            yc, cedge = self._yc, self._cedges[self._ce]
-            ends = self._map[cedge]
+            yc, edge = self._yc, self._pair_edge
             self._terms[order] = line_partition_terms(
-                yc[self._cv], yc[cedge[:, 0]], yc[cedge[:, 1]], self.sign[self._origin[self._ce]],
-                self.delta[ends[:, 0]], self.delta[ends[:, 1]], self.law.dhat, order)
+                yc[self._cv], yc[edge[:, 0]], yc[edge[:, 1]], self._pair_sign,
+                *self._pair_ramps, self.law.dhat, order)
         return self._terms[order]
 
     def _scale(self) -> NDArray[np.float64]:
@@ -266,8 +278,7 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
 
     def _collision_dofs(self) -> NDArray[np.int64]:
         """(P, 6) collision-mesh dofs of each pair's (v, a, b)."""
-        cedge = self._cedges[self._ce]
-        verts = np.c_[self._cv, cedge]
+        verts = np.c_[self._cv, self._pair_edge]
         return (2 * verts[:, :, None] + np.arange(2)).reshape(-1, 6)
 
     def energy(self) -> float:
@@ -290,13 +301,22 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         h = self._scale()[:, None, None] * self._pair_terms(2)[4]
         if project:
             h = project_psd(h)
-        dofs = self._collision_dofs()
-        orig = 2 * self._map[dofs // 2] + dofs % 2
-        rows = np.repeat(orig, 6, axis=1).ravel()
-        cols = np.tile(orig, (1, 6)).ravel()
-        # every candidate's block, zeros too: scipy sums duplicate entries in an order that
-        # depends on them (an unstable sort), and runs are to repeat bit for bit
-        return sp.csr_matrix((h.ravel(), (rows, cols)), shape=(2 * self.n, 2 * self.n))
+        return self._hessian_sum().matrix(h.ravel())
+
+    def hessian_pattern(self) -> int:
+        return self.rebuilds  # every candidate's block, on the candidate list of this build
+
+    def _hessian_sum(self) -> CsrSum:
+        """Where each candidate's 6×6 block goes, made once per candidate list. Every
+        candidate's block counts, zeros too, so the pattern and the order in which
+        duplicates add up depend on the candidates only (runs repeat bit for bit)."""
+        if self._sum is None or self._sum[0] != self.rebuilds:
+            dofs = self._collision_dofs()
+            orig = 2 * self._map[dofs // 2] + dofs % 2
+            rows = np.repeat(orig, 6, axis=1).ravel()
+            cols = np.tile(orig, (1, 6)).ravel()
+            self._sum = (self.rebuilds, CsrSum(rows, cols, (2 * self.n, 2 * self.n)))
+        return self._sum[1]
 
     def _active(self):
         self._check()
@@ -315,9 +335,7 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         if not WEDGE_STEP and ACTIVATION is None:
             return alpha
         dx = np.asarray(dx, dtype=np.float64).reshape(-1, 2)
-        cedge = self._cedges[self._ce]
-        other = ((self.owner[self._cv] != self.owner[self.edges[self._origin[self._ce], 0]])
-                 | (self._ce >= self.edges.shape[0]))
+        cedge, other = self._pair_edge, self._pair_other
         d, dhat = self._pair_terms(0)[0], self.law.dhat
         beyond = d > dhat
         pick = np.flatnonzero(other & (d > 0) & (beyond if not WEDGE_STEP else True)
@@ -354,15 +372,10 @@ class SmoothPeriodicBarrier(PeriodicBarrier):
         if reason:
             return reason
         d, omega = self._pair_terms(0)[:2]
-        other = ((self.owner[self._cv] != self.owner[self.edges[self._origin[self._ce], 0]])
-                 | (self._ce >= self.edges.shape[0]))
-        cedge = self._map[self._cedges[self._ce]]
-        depth = np.maximum(self.delta[cedge[:, 0]], self.delta[cedge[:, 1]])
-        if np.any(other & (omega > 0) & (d <= 0) & (d > -depth)):
+        if np.any(self._pair_other & (omega > 0) & (d <= 0) & (d > -self._pair_depth)):
             return "a surface vertex entered the wedge behind another particle's edge"
         yc, e = self._yc, self._cedges
         length = np.linalg.norm(yc[e[:, 1]] - yc[e[:, 0]], axis=1)
-        ends = self._map[e]
-        if np.any(length < self.delta[ends[:, 0]] + self.delta[ends[:, 1]]):
+        if np.any(length < self._edge_ramps):
             return "a surface edge is shorter than its two contact ramps"
         return None

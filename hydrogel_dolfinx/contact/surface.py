@@ -22,9 +22,10 @@ from dolfinx import fem
 from numpy.typing import ArrayLike, NDArray
 from petsc4py import PETSc
 
+from hydrogel_dolfinx.contact.sparse_sum import CsrSum
 from hydrogel_dolfinx.geometry import particle_surface
 
-__all__ = ["PairBlocks", "Surface", "surface_nodes", "surface_rings"]
+__all__ = ["HessianScatter", "PairBlocks", "Surface", "surface_nodes", "surface_rings"]
 
 
 def surface_nodes(V: fem.FunctionSpace, mesh_data, n_particles: int):
@@ -107,21 +108,14 @@ class Surface:
         b.assemblyBegin()
         b.assemblyEnd()
 
+    def hessian_scatter(self, rows, cols) -> HessianScatter:
+        """How COO triplets at global dofs ``(rows, cols)`` add to the owned rows (reuse it
+        while the triplets' positions stay the same)."""
+        return HessianScatter(self, rows, cols)
+
     def add_hessian(self, A: PETSc.Mat, rows, cols, vals) -> None:
         """Add COO triplets in global dof numbering (duplicates summed), owned rows only."""
-        r0, r1 = self.imap.local_range
-        lo, hi = 2 * r0, 2 * r1
-        keep = (rows >= lo) & (rows < hi)
-        if not np.any(keep):
-            return
-        H = sp.csr_matrix((vals[keep], (rows[keep] - lo, cols[keep])),
-                          shape=(hi - lo, 2 * self.imap.size_global))
-        H.sum_duplicates()
-        nonempty = np.nonzero(np.diff(H.indptr))[0]
-        H = H[nonempty]
-        A.setValuesIJV(H.indptr.astype(PETSc.IntType), H.indices.astype(PETSc.IntType), H.data,
-                       addv=PETSc.InsertMode.ADD_VALUES,
-                       rowmap=(nonempty + lo).astype(PETSc.IntType))
+        self.hessian_scatter(rows, cols).add(A, vals)
 
     def global_dofs(self, nodes: np.ndarray) -> np.ndarray:
         """Interleaved global dof index 2 b + c of gathered nodes, per node: the ``index``
@@ -164,6 +158,32 @@ class Surface:
         sorted_blocks = self.global_blocks[order]
         pos = np.minimum(np.searchsorted(sorted_blocks, glob), sorted_blocks.size - 1)
         return np.where(sorted_blocks[pos] == glob, order[pos], -1)
+
+
+class HessianScatter:
+    """COO triplets at fixed global dofs, summed (in scipy's order, :mod:`~.sparse_sum`) into
+    the owned rows and laid out for one ``setValuesIJV`` call."""
+
+    def __init__(self, surface: Surface, rows, cols):
+        rows, cols = np.asarray(rows, dtype=np.int64), np.asarray(cols, dtype=np.int64)
+        r0, r1 = surface.imap.local_range
+        lo, hi = 2 * r0, 2 * r1
+        self._keep = np.flatnonzero((rows >= lo) & (rows < hi))
+        self._sum = CsrSum(rows[self._keep] - lo, cols[self._keep],
+                           (hi - lo, 2 * surface.imap.size_global))
+        indptr = self._sum.indptr
+        nonempty = np.flatnonzero(np.diff(indptr))
+        self._indptr = np.r_[indptr[nonempty], indptr[-1]].astype(PETSc.IntType)
+        self._indices = self._sum.indices.astype(PETSc.IntType)
+        self._rowmap = (nonempty + lo).astype(PETSc.IntType)
+
+    def add(self, A: PETSc.Mat, vals) -> None:
+        """A += the triplets' values ``vals`` (ADD_VALUES, owned rows)."""
+        if self._keep.size == 0:
+            return
+        data = self._sum.values(np.asarray(vals).reshape(-1)[self._keep])
+        A.setValuesIJV(self._indptr, self._indices, data, addv=PETSc.InsertMode.ADD_VALUES,
+                       rowmap=self._rowmap)
 
 
 class PairBlocks:

@@ -58,7 +58,7 @@ def fraction_to_boundary(F0: np.ndarray, G: np.ndarray, tau: float, floor: float
     """
     if F0.size == 0:
         return 1.0
-    c0 = F0[:, 0, 0] * F0[:, 1, 1] - F0[:, 0, 1] * F0[:, 1, 0] - floor
+    c0 = _det(F0) - floor
     c1 = F0[:, 0, 0] * G[:, 1, 1] + F0[:, 1, 1] * G[:, 0, 0] - F0[:, 0, 1] * G[:, 1, 0]
     c1 = c1 - F0[:, 1, 0] * G[:, 0, 1]
     c2 = G[:, 0, 0] * G[:, 1, 1] - G[:, 0, 1] * G[:, 1, 0]
@@ -91,8 +91,14 @@ class _GradientAt:
         return self._expr.eval(self._mesh, self._cells).reshape(-1, 2, 2)
 
 
+def _det(F: np.ndarray) -> np.ndarray:
+    """det of each 2×2 of ``F`` (n, 2, 2), by the formula the step limit's ``c0`` uses (and
+    about 100× faster than ``np.linalg.det``'s LU on many small matrices)."""
+    return F[:, 0, 0] * F[:, 1, 1] - F[:, 0, 1] * F[:, 1, 0]
+
+
 def _global_min(comm: MPI.Comm, F: np.ndarray) -> float:
-    local = float(np.linalg.det(F).min()) if F.size else np.inf
+    local = float(_det(F).min()) if F.size else np.inf
     return float(comm.allreduce(local, MPI.MIN))
 
 

@@ -199,6 +199,7 @@ class Equilibrium:
         self._state = None  # (state key, shift, matrix) of the last state_factor
         self._state_pattern = None
         self.version = 0  # counts the states u has held (every refresh)
+        self._seen: np.ndarray | None = None  # this rank's u at the items' last update
         self._snes_of: dict[int, PETSc.SNES] = {}
         self.shifts: list[float] = []
         self.negative_curvature_seen = 0  # Jacobians that needed the inertia fix (phases 1, 3)
@@ -225,13 +226,18 @@ class Equilibrium:
     def _set_state(self, x: PETSc.Vec) -> None:
         x.copy(self.u.x.petsc_vec)
         self.u.x.scatter_forward()
-        self.refresh()
+        # SNES asks for the objective, residual and Hessian of one point in turn (about 5 in
+        # 6 calls in a barrier run): the items are there already if they last saw this u
+        seen = self._seen is not None and np.array_equal(x.getArray(readonly=True), self._seen)
+        if not self.comm.allreduce(seen, MPI.LAND):
+            self.refresh()
 
     def refresh(self) -> None:
         """Tell the items that ``u`` changed (call after editing ``u`` by hand)."""
         self.version += 1
         for item in self.items:
             item.update(self.u)
+        self._seen = self.u.x.petsc_vec.getArray(readonly=True).copy()
 
     def admissible(self) -> bool:
         """Every item's condition holds at the current ``u`` (same answer on every rank)."""
