@@ -501,7 +501,7 @@ class PeriodicBarrier:
         v = self._cv
         pairs = np.sort(np.concatenate([np.c_[v, a], np.c_[v, b], np.c_[a, b]]), axis=1)
         pairs = pairs[pairs[:, 0] != pairs[:, 1]]
-        # unique rows, sorted, through one integer key (np.unique(axis=0) sorts 10× slower)
+        # unique rows, sorted, through one integer key (np.unique(axis=0) is ~20× slower)
         key = np.unique(pairs[:, 0] * self.n + pairs[:, 1])
         return np.c_[key // self.n, key % self.n].reshape(-1, 2)
 
