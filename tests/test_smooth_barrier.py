@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 from test_barrier import KAPPA, _taylor, lattice_packing, polygon, rings_of, two_circles
 
+from hydrogel_dolfinx.contact import smooth_barrier
 from hydrogel_dolfinx.contact.barrier import BarrierLaw, barrier, point_edge_distance
 from hydrogel_dolfinx.contact.smooth_barrier import (
     RAMP,
@@ -87,6 +88,23 @@ def test_terms_of_a_pair_do_not_depend_on_the_others():
         for full, single in zip(terms, alone, strict=True):
             assert np.array_equal(full[p], single[0])
     assert not np.any(terms[3][~active]) and not np.any(terms[4][~active])
+
+
+def test_blocks_in_vertex_dofs_are_einsums_bit_for_bit():
+    """Mᵀ H M by its signed terms in einsum's order: the same bits, so that runs before and
+    after the shortcut repeat each other; in the other order the sums differ."""
+    rng = np.random.default_rng(2)
+    H = rng.normal(size=(4000, 4, 4)) * 10.0 ** rng.uniform(-8, 8, (4000, 4, 4))
+    M = smooth_barrier._M
+    blocks = smooth_barrier._to_dofs(H)
+    assert np.array_equal(blocks, np.einsum("ki,pkl,lj->pij", M, H, M))
+    other = np.zeros_like(blocks)  # the same terms, l outer and k inner
+    for i in range(6):
+        for j in range(6):
+            for m in range(4):
+                for k in range(4):
+                    other[:, i, j] += M[k, i] * M[m, j] * H[:, k, m]
+    assert np.allclose(other, blocks, rtol=1e-12, atol=0) and not np.array_equal(other, blocks)
 
 
 def test_free_circle_has_zero_energy():

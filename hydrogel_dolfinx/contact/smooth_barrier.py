@@ -86,6 +86,23 @@ ACTIVATION: float | None = None
 # (v, a, b) -> (r, e) = (v - a, b - a), dofs (vx, vy, ax, ay, bx, by) -> (rx, ry, ex, ey)
 _M = np.array([[1, 0, -1, 0, 0, 0], [0, 1, 0, -1, 0, 0],
                [0, 0, -1, 0, 1, 0], [0, 0, 0, -1, 0, 1]], dtype=np.float64)
+# entry (i, j) of Mᵀ H M as signed terms H[k, l], k outer and l inner: the order in which
+# einsum("ki,pkl,lj->pij") adds them (bit for bit; test_smooth_barrier), without its products
+# by the zeros of M
+_MTM = [[[(int(_M[k, i] * _M[m, j]), k, m) for k in range(4) for m in range(4)
+          if _M[k, i] * _M[m, j] != 0] for j in range(6)] for i in range(6)]
+
+
+def _to_dofs(H: NDArray[np.float64]) -> NDArray[np.float64]:
+    """``Mᵀ H M`` for (P, 4, 4) blocks in (rx, ry, ex, ey): (P, 6, 6) in (v, a, b)."""
+    out = np.empty((H.shape[0], 6, 6))
+    for i, row in enumerate(_MTM):
+        for j, terms in enumerate(row):
+            acc = np.zeros(H.shape[0])
+            for sign, k, m in terms:
+                acc = acc + H[:, k, m] if sign > 0 else acc - H[:, k, m]
+            out[:, i, j] = acc
+    return out
 
 
 def ramp(x: NDArray[np.float64]) -> tuple[NDArray[np.float64], ...]:
@@ -190,7 +207,7 @@ def _derivatives(r, e, L, c, q, sign, A, B, bd, delta_a, delta_b, order):
     HF[:, 1, 2] = HF[:, 2, 1] = A[0] * b1 * bd[1]
     H = (np.einsum("pki,pkl,plj->pij", J, HF, J)
          + F[:, 0, None, None] * hs + F[:, 1, None, None] * hs2 + F[:, 2, None, None] * hd)
-    return grad, np.einsum("ki,pkl,lj->pij", _M, H, _M)
+    return grad, _to_dofs(H)
 
 
 def project_psd(blocks: NDArray[np.float64]) -> NDArray[np.float64]:
