@@ -436,17 +436,9 @@ class PeriodicBarrier:
 
     # ------------------------------------------------------------------ rebuild / update
 
-    def needs_rebuild(self, x: ArrayLike, box: ArrayLike) -> bool:
-        """True before the first build, or if a collision vertex (an original or an image, so
-        a change of the cell counts too) moved by more than ``skin/2`` since then."""
-        x = _as_points(x, self.n, "x")
-        box = validate_box(box)
-        if self._ref is None:
-            return True
-        return self._moved(self._collision_positions(x + self._lattice * box, box))
-
     def _moved(self, yc: NDArray[np.float64]) -> bool:
-        """Has a collision vertex at ``yc`` moved by more than ``skin/2`` since the build?"""
+        """Has a collision vertex at ``yc`` (an original or an image, so a change of the cell
+        counts too) moved by more than ``skin/2`` since the build?"""
         dy = yc - self._yc_ref
         return bool(np.einsum("ij,ij->i", dy, dy).max(initial=0.0) > 0.25 * self.skin**2)
 
@@ -507,7 +499,8 @@ class PeriodicBarrier:
 
     def update(self, x: ArrayLike, box: ArrayLike, rebuild: bool = False) -> None:
         """Set the current unwrapped positions ``x`` (n, 2) and cell ``box``; rebuild the ghosts
-        and candidates if ``rebuild`` or :meth:`needs_rebuild`, then build the collision set
+        and candidates if ``rebuild``, before the first build, or once a collision vertex has
+        moved by more than ``skin/2`` since the last (:meth:`_moved`), then build the collision set
         at ``x``."""
         x = _as_points(x, self.n, "x")
         box = validate_box(box)

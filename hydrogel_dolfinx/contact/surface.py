@@ -113,10 +113,6 @@ class Surface:
         while the triplets' positions stay the same)."""
         return HessianScatter(self, rows, cols)
 
-    def add_hessian(self, A: PETSc.Mat, rows, cols, vals) -> None:
-        """Add COO triplets in global dof numbering (duplicates summed), owned rows only."""
-        self.hessian_scatter(rows, cols).add(A, vals)
-
     def global_dofs(self, nodes: np.ndarray) -> np.ndarray:
         """Interleaved global dof index 2 b + c of gathered nodes, per node: the ``index``
         of the COO helpers."""
