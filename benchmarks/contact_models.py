@@ -84,6 +84,11 @@ VARIANTS = {
                               "--polish", "definite"],
                              "smooth barrier, d̂ = 0.03, definite polish"),
 }
+# the campaign began when the plain polish was every contact's default: the barrier variants
+# without a polish of their own keep it (the barriers' default is now the definite one)
+for _options, _ in VARIANTS.values():
+    if "--contact" in _options and "--polish" not in _options:
+        _options += ["--polish", "plain"]
 # the campaign began when 40 Newton iterations per phase was the default: every seed alike
 # (benchmarks/newton_budget.py compares 100 on the node-pair runs)
 BUDGET = ("--newton-iterations", "40")
@@ -429,6 +434,72 @@ def _dhat_seed_lines(groups: dict) -> list[str]:
          "(independent packings).", ""])
 
 
+# plain-polish variant: the same law and mesh with the definite polish
+POLISH_PAIRS = {"smooth_0.03": "smooth_0.03_definite", "smooth_0.01": "smooth_0.01_definite",
+                "smooth_0.03_h0.035": "smooth_0.03_h0.035_definite"}
+
+
+def _largest_difference(a: np.ndarray, b: np.ndarray, relative: bool) -> str:
+    d = np.abs(b - a) / (np.abs(a) if relative else 1.0)
+    return f"{np.nanmax(d):.1e}" if np.isfinite(d).any() else "—"
+
+
+def _run_end(run: dict, c: dict) -> str:
+    if not c["phi"].size:
+        return f"{run['status']}, no state"
+    return (f"{run['status'].split(':')[0]}, {c['phi'].size} states, "
+            f"Π = {c['pressure'][-1]:.2f}, {int(c['snes_iterations'][1:].sum())} its")
+
+
+def _loaded_mu(c: dict) -> str:
+    """Mean linear-response μ of the states at 3 ≤ Π ≤ 10 (where μ(Π) is nearly flat)."""
+    mu = c["mu_linear"][(c["pressure"] >= 3.0) & (c["pressure"] <= TARGET + 0.5)]
+    mu = mu[np.isfinite(mu)]
+    return f"{mu.mean():.4f} ({mu.size})" if mu.size else "—"
+
+
+def _polish_rows(data: dict) -> list[list]:
+    """Per packing run with both polishes: how far the two paths coincide and where each ends."""
+    empty = {key: np.zeros(0) for key in COLUMNS}  # a run that failed at its first state
+    rows = []
+    for plain, definite in POLISH_PAIRS.items():
+        for n_omega in N_OMEGAS:
+            for seed in range(1, 100):
+                a = data["runs"].get(_run_name(plain, n_omega, seed))
+                b = data["runs"].get(_run_name(definite, n_omega, seed))
+                if a is None or b is None:
+                    continue
+                ca, cb = ({**empty, **runsets.arrays(r)} for r in (a, b))
+                k = min(ca["phi"].size, cb["phi"].size)
+                # the same equilibria agree to ~1e-12, the first different one by > 1e-7
+                apart = np.flatnonzero(~np.isclose(ca["phi"][:k], cb["phi"][:k], rtol=1e-9,
+                                                   atol=0.0))
+                n = k if apart.size == 0 else int(apart[0])  # leading states in common
+                rows.append([VARIANTS[plain][1], n_omega, seed, _run_end(a, ca),
+                             _run_end(b, cb), f"{n} of {k}",
+                             _largest_difference(ca["pressure"][:n], cb["pressure"][:n], True),
+                             _largest_difference(ca["mu_linear"][:n], cb["mu_linear"][:n],
+                                                 False), _loaded_mu(ca), _loaded_mu(cb)])
+    return rows
+
+
+def _polish_lines(data: dict) -> list[str]:
+    rows = _polish_rows(data)
+    if not rows:
+        return []
+    return ["### The definite polish against the plain one, same packings", "",
+            "Each row is one packing run twice, once per polish (`--polish plain` and "
+            "`definite`; all else equal). States in common: the leading states whose φ agree "
+            "to 1e-9 (the same path); the largest relative difference of Π and the largest "
+            "absolute difference of the linear-response μ over those states; then the mean μ of "
+            "each run's states at Π = 3–10 (their number), which must agree where the paths "
+            "part.", "",
+            *harness.table(["variant", "NΩ", "seed", "plain polish", "definite polish",
+                            "states in common", "largest relative ΔΠ", "largest Δμ (NkT)",
+                            "μ at Π = 3–10, plain", "μ at Π = 3–10, definite"], rows),
+            ""]
+
+
 def _skin_free_figure(groups: dict, path: Path) -> Path:
     """Per NΩ: μ(Π) in 1-NkT bins on the three meshes (same seeds), and the estimate μ*."""
     edges = np.arange(0.0, TARGET + 1.0, 1.0)
@@ -551,6 +622,7 @@ def report(args) -> list[Path]:
                 row.append(f"{m:.4f} ± {s:.4f} ({n})" if n > 1 else "—")
         lines += harness.table(header, rows) + [""]
     lines += _skin_free_lines(groups) + _dhat_seed_lines(groups)
+    lines += _polish_lines(data)
     lines += _facet_lines(data)
     figure = _figure(groups, edges, harness.output_dir(NAME) / "contact_models.png")
     lines += [f"![μ(Π), skin fraction, Π(φ)]({figure.name})", ""]

@@ -47,7 +47,7 @@ OUT = harness.OUTPUT / NAME
 BASELINE = "baafa6b"
 COMMAND = ["compress", "--n", "4", "--seed", "1", "--n-omega", "1/133", "--target-pressure",
            "4", "--no-progress"]  # not --quiet: the log counts the rejected steps
-SMOOTH = ["--contact", "smooth-barrier", "--barrier-width", "0.03"]
+SMOOTH = ["--contact", "smooth-barrier", "--barrier-width", "0.03", "--polish", "plain"]
 CARRIED = ["--correction", "carried"]
 PAIRS = {  # comparison: ((run name, code: "baseline" | "package", extra options), (...))
     "engine": (("baseline", "baseline", []), ("package", "package", [])),

@@ -3,14 +3,14 @@ state) with the skin-free contact: the smooth barrier at d̂ = 0.03 on the defau
 the node-pair ensemble of ``ensemble_statistics.py`` and the 16-particle smooth-barrier runs
 of ``contact_models.py``.
 
-d̂ = 0.03 is the smallest width whose runs all reach Π = 10 with the default polish at
+d̂ = 0.03 is the smallest width whose runs all reach Π = 10 with the plain polish at
 N = 16 (its skin at Π = 10 is 0.9–1.25 % of the cell; d̂ = 0.01 moves μ by about 2 %); the
 default mesh is 2.3–2.9 % stiffer than h = 0.05 (``contact_models.md``). The runs are the
 ensemble command's, with the contact options added::
 
     hydrogel-dolfinx ensemble --ranks-per-run 1 --n 6 --seeds S --n-omega 1/20,1/133,1/754 \\
         --target-pressure 10 --contact smooth-barrier --barrier-width 0.03 \\
-        --out benchmarks/output/ensemble_barrier/runs
+        --polish plain --out benchmarks/output/ensemble_barrier/runs
 
 timed and collected as ``ensemble_statistics.py`` does (the data file accumulates over
 invocations, so seeds can be added one at a time). The report

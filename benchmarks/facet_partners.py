@@ -99,8 +99,8 @@ def run(args) -> None:
         law, n_omega, seed = job
         return launch(OUT / "runs", N_SIDE, n_omega, seed, TARGET,
                       name=_run_name(law, n_omega, seed),
-                      extra=["--contact", law, "--barrier-width", "0.03", "--no-shear",
-                             "--snapshots", SNAPSHOTS])
+                      extra=["--contact", law, "--barrier-width", "0.03", "--polish", "plain",
+                             "--no-shear", "--snapshots", SNAPSHOTS])
 
     with ThreadPoolExecutor(args.workers) as pool:
         paths = list(pool.map(one, jobs))

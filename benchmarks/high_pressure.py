@@ -46,7 +46,8 @@ def _name(n: int, n_omega: str, seed: int, contact: str = "barrier") -> str:
 
 def extra(contact: str) -> list[str]:
     """The options of one high-pressure compression, besides size, NΩ, seed and target."""
-    return ["--contact", contact, "--barrier-width", str(DHAT), "--no-shear", "--snapshots", ""]
+    return ["--contact", contact, "--barrier-width", str(DHAT), "--polish", "plain", "--no-shear",
+            "--snapshots", ""]
 
 
 def run(args) -> None:

@@ -157,7 +157,9 @@ def run(args) -> None:
         raise harness.HarnessError(f"{out} exists: a profile covers a whole run; remove it or "
                                    "name another --variant")
     budget = {"newton_iterations": args.newton_iterations} if args.newton_iterations else {}
-    config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133, contact=args.contact, **budget)
+    # every row so far was profiled with the plain polish, then every contact's default
+    config = PackingConfig(n=args.n, seed=1, n_omega=1 / 133, contact=args.contact,
+                           polish="plain", **budget)
     t0 = time.perf_counter()
     rows = compress(config, CompressionControl(target_pressure=args.target_pressure),
                     out, comm=comm, progress=False)

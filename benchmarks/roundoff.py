@@ -33,7 +33,7 @@ NAME = "roundoff"
 OUT = harness.OUTPUT / NAME
 MODES = ("plain", "resolved")
 COLUMNS = ("phi", "pressure", "mu_step", "snes_iterations", "wall_s")
-SMOOTH = ["--contact", "smooth-barrier", "--barrier-width", "0.03"]
+SMOOTH = ["--contact", "smooth-barrier", "--barrier-width", "0.03", "--polish", "plain"]
 # name: (group, n, NΩ, seed, target Π, options, where the plain run is stored or None)
 CASES = {
     "hp_n4_nomega1_754_seed1": ("hp", 4, "1/754", 1, 30.0, high_pressure.extra("barrier"),

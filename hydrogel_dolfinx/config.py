@@ -36,6 +36,7 @@ __all__ = ["CONTACT_MODELS", "RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig",
 CONTACT_MODELS = ("node-pair", "barrier", "smooth-barrier")
 BARRIER_MODELS = ("barrier", "smooth-barrier")  # the point–edge barriers (contact.barrier*)
 POLISH_MODES = ("plain", "definite")  # solver.minimiser: the phase after the energy goes blind
+DEFAULT_POLISH = {False: "plain", True: "definite"}  # by barrier contact (README, "Solver")
 CORRECTION_MODES = ("fresh", "carried")  # solver.minimiser: the inertia correction's start
 ROUNDOFF_MODES = ("resolved", "plain")  # solver.minimiser: the energy and ‖∇E‖ at round-off
 CUT_SEARCH_MODES = ("backtrack", "minimum")  # solver.minimiser: a step an item cut
@@ -44,7 +45,7 @@ MIN_RANGE_RATIO = 6.0  # R / h: the MODEL's "R ≈ 6 spacings", kept where h is 
 MIN_SWOLLEN_SPACINGS = 2.0  # R / (√J0 h)
 # parameters whose default changed, at the value the runs written before they existed were
 # computed with (a run resumed without them must continue as it began)
-PREDATED = {"newton_iterations": 40, "roundoff": "plain"}
+PREDATED = {"newton_iterations": 40, "roundoff": "plain", "polish": "plain"}
 
 # named resolutions: the nominal dry surface spacing h₀ (R = 0.6 for all). μ at 18 fixed
 # states of 16 particles (NΩ = 1/133, Π ≈ 2 and 6) against h = 0.025, mean bias and its
@@ -135,11 +136,12 @@ class PackingConfig:
     newton_iterations: int = parameter(
         100, "Newton iterations per solve phase (a solve that runs out rejects its step, "
         "which is then halved)")
-    polish: str = parameter(
-        "plain", "Newton once the energy's round-off hides its decrease: plain (no inertia "
+    polish: str | None = parameter(
+        None, "Newton once the energy's round-off hides its decrease: plain (no inertia "
         "correction, residual line search; converges to saddles too) or definite (the "
         "inertia-corrected step, critical-point line search from gradients alone)",
-        kind="str", choices=POLISH_MODES)
+        kind="str", choices=POLISH_MODES, shown="definite for the barriers, plain for node "
+        "pairs")
     correction: str = parameter(
         "fresh", "inertia correction of an indefinite Newton step: fresh (the Hessian itself "
         "factorised first at every iteration) or carried (the last iteration's shift, shrunk "
@@ -164,6 +166,8 @@ class PackingConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "core_particles", tuple(int(k) for k in self.core_particles))
+        if self.polish is None:  # the barriers stall near jamming with the plain polish
+            object.__setattr__(self, "polish", DEFAULT_POLISH[self.contact in BARRIER_MODELS])
         if self.resolution not in RESOLUTIONS:
             raise ParameterError("resolution", f"resolution must be one of "
                                  f"{sorted(RESOLUTIONS)}, got {self.resolution!r}")

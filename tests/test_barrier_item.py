@@ -276,6 +276,18 @@ def test_bad_barrier_input_names_the_parameter():
         PackingModel(CONFIG, MPI.COMM_SELF, packing=tight)
 
 
+def test_the_barriers_default_to_the_definite_polish():
+    # node pairs keep the plain polish (the paper's model, and every node-pair run so far);
+    # a barrier run saved before the option existed was plain, and resumes so
+    assert PackingConfig().polish == "plain"
+    for contact in ("barrier", "smooth-barrier"):
+        assert PackingConfig(contact=contact).polish == "definite"
+        assert PackingConfig(contact=contact, polish="plain").polish == "plain"
+        saved = PackingConfig(contact=contact).as_dict()
+        del saved["polish"]
+        assert PackingConfig.from_dict(saved).polish == "plain"
+
+
 def test_a_start_that_intersects_is_refused(tmp_path, monkeypatch):
     # jamming overlaps that the barrier model cannot start from: an error naming the option
     import hydrogel_dolfinx.model as model_module
