@@ -452,8 +452,9 @@ def _run_end(run: dict, c: dict) -> str:
 
 
 def _loaded_mu(c: dict) -> str:
-    """Mean linear-response μ of the states at 3 ≤ Π ≤ 10 (where μ(Π) is nearly flat)."""
-    mu = c["mu_linear"][(c["pressure"] >= 3.0) & (c["pressure"] <= TARGET + 0.5)]
+    """Mean linear-response μ of the states from Π = 3 to the run's end (Π ≈ 10), where μ(Π)
+    is nearly flat."""
+    mu = c["mu_linear"][c["pressure"] >= 3.0]
     mu = mu[np.isfinite(mu)]
     return f"{mu.mean():.4f} ({mu.size})" if mu.size else "—"
 
@@ -462,24 +463,23 @@ def _polish_rows(data: dict) -> list[list]:
     """Per packing run with both polishes: how far the two paths coincide and where each ends."""
     empty = {key: np.zeros(0) for key in COLUMNS}  # a run that failed at its first state
     rows = []
-    for plain, definite in POLISH_PAIRS.items():
-        for n_omega in N_OMEGAS:
-            for seed in range(1, 100):
-                a = data["runs"].get(_run_name(plain, n_omega, seed))
-                b = data["runs"].get(_run_name(definite, n_omega, seed))
-                if a is None or b is None:
-                    continue
-                ca, cb = ({**empty, **runsets.arrays(r)} for r in (a, b))
-                k = min(ca["phi"].size, cb["phi"].size)
-                # the same equilibria agree to ~1e-12, the first different one by > 1e-7
-                apart = np.flatnonzero(~np.isclose(ca["phi"][:k], cb["phi"][:k], rtol=1e-9,
-                                                   atol=0.0))
-                n = k if apart.size == 0 else int(apart[0])  # leading states in common
-                rows.append([VARIANTS[plain][1], n_omega, seed, _run_end(a, ca),
-                             _run_end(b, cb), f"{n} of {k}",
-                             _largest_difference(ca["pressure"][:n], cb["pressure"][:n], True),
-                             _largest_difference(ca["mu_linear"][:n], cb["mu_linear"][:n],
-                                                 False), _loaded_mu(ca), _loaded_mu(cb)])
+    runs = data["runs"]
+    pairs = sorted(((list(POLISH_PAIRS).index(a["variant"]), N_OMEGAS.index(a["n_omega"]),
+                     a["seed"]), a, runs[twin])
+                   for a in runs.values() if a["variant"] in POLISH_PAIRS
+                   and (twin := _run_name(POLISH_PAIRS[a["variant"]], a["n_omega"], a["seed"]))
+                   in runs)
+    for _, a, b in pairs:
+        ca, cb = ({**empty, **runsets.arrays(r)} for r in (a, b))
+        k = min(ca["phi"].size, cb["phi"].size)
+        # the same equilibria agree to ~1e-12, the first different one by > 1e-7
+        apart = np.flatnonzero(~np.isclose(ca["phi"][:k], cb["phi"][:k], rtol=1e-9, atol=0.0))
+        n = k if apart.size == 0 else int(apart[0])  # leading states in common
+        rows.append([VARIANTS[a["variant"]][1], a["n_omega"], a["seed"], _run_end(a, ca),
+                     _run_end(b, cb), f"{n} of {k}",
+                     _largest_difference(ca["pressure"][:n], cb["pressure"][:n], True),
+                     _largest_difference(ca["mu_linear"][:n], cb["mu_linear"][:n], False),
+                     _loaded_mu(ca), _loaded_mu(cb)])
     return rows
 
 

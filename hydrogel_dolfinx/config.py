@@ -36,7 +36,6 @@ __all__ = ["CONTACT_MODELS", "RESOLUTIONS", "RESOLUTION_BIAS", "PackingConfig",
 CONTACT_MODELS = ("node-pair", "barrier", "smooth-barrier")
 BARRIER_MODELS = ("barrier", "smooth-barrier")  # the point–edge barriers (contact.barrier*)
 POLISH_MODES = ("plain", "definite")  # solver.minimiser: the phase after the energy goes blind
-DEFAULT_POLISH = {False: "plain", True: "definite"}  # by barrier contact (README, "Solver")
 CORRECTION_MODES = ("fresh", "carried")  # solver.minimiser: the inertia correction's start
 ROUNDOFF_MODES = ("resolved", "plain")  # solver.minimiser: the energy and ‖∇E‖ at round-off
 CUT_SEARCH_MODES = ("backtrack", "minimum")  # solver.minimiser: a step an item cut
@@ -166,8 +165,9 @@ class PackingConfig:
 
     def __post_init__(self):
         object.__setattr__(self, "core_particles", tuple(int(k) for k in self.core_particles))
-        if self.polish is None:  # the barriers stall near jamming with the plain polish
-            object.__setattr__(self, "polish", DEFAULT_POLISH[self.contact in BARRIER_MODELS])
+        if self.polish is None:  # the barriers stall near jamming with plain (README, "Solver")
+            object.__setattr__(self, "polish",
+                               "definite" if self.contact in BARRIER_MODELS else "plain")
         if self.resolution not in RESOLUTIONS:
             raise ParameterError("resolution", f"resolution must be one of "
                                  f"{sorted(RESOLUTIONS)}, got {self.resolution!r}")
